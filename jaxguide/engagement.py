@@ -18,12 +18,14 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from . import frames, plants, targets
-from .frames import safe_norm
+from .frames import dot, norm
 from .guidance import GuidanceInputs
 from .params import EngagementParams
 
 
 class EngagementState(NamedTuple):
+    """Inertial state; each field a 3-vector of shape ``(3, *batch)`` (:mod:`jaxguide.frames`)."""
+
     p_P: jnp.ndarray  # pursuer position (3,), m
     v_P: jnp.ndarray  # pursuer velocity (3,), m/s
     p_T: jnp.ndarray  # target position (3,), m
@@ -57,8 +59,8 @@ def geometry(s: EngagementState) -> Geometry:
     V_P, X_P = frames.unit_velocity(s.v_P, frame)
     d = frames.direction_in_los(X_P, frame)
     v_rel = s.v_T - s.v_P
-    r_dot = v_rel @ frame.X
-    v_perp2 = jnp.maximum(v_rel @ v_rel - r_dot * r_dot, 0.0)
+    r_dot = dot(v_rel, frame.X)
+    v_perp2 = jnp.maximum(dot(v_rel, v_rel) - r_dot * r_dot, 0.0)
     centripetal = v_perp2 / jnp.where(r > 0, r, 1.0)
     return Geometry(frame, d, GuidanceInputs(r, r_dot, centripetal, V_P, d.cgcx, d.sg * d.cx, d.sx))
 
@@ -90,9 +92,9 @@ def hold_body(acc_body, d: frames.Direction, frame: frames.LOSFrame) -> Actuatio
 
 def actuate(act: Actuation, v):
     """Inertial acceleration of a vehicle with velocity v under a held actuation."""
-    speed = safe_norm(v)
+    speed = norm(v)
     X = v / jnp.where(speed > 0, speed, 1.0)
-    lat = act.lateral - (act.lateral @ X) * X
+    lat = act.lateral - dot(act.lateral, X) * X
     return act.radial * X + lat
 
 

@@ -13,6 +13,14 @@ trigonometric call: ``Y_L = e_z × X_L / |e_z × X_L|`` and ``Z_L = X_L × Y_L``
 the direction cosines of the velocity in the LOS frame are dot products.
 Angles are only produced by :func:`relative_state`, for output and tests.
 
+Vectors are indexed along their *first* axis: a 3-vector is an array of shape
+``(3, *batch)`` and its components ``v[0], v[1], v[2]`` have shape ``batch``
+(``()`` for one engagement).  Every function here is elementwise over the
+trailing batch axes, so a batch is simulated in structure-of-arrays layout
+(each component contiguous) without ``vmap`` (:func:`jaxguide.integrate.simulate_batch`);
+dot and cross products are written out by component, so there is no
+``dot_general`` over a size-3 axis in the hot path.
+
 Coordinate singularities, each guarded where it lives:
   * θ = ±π/2 (LOS vertical): Y_L undefined; falls back to Y_L = e_y.
   * γ_i = ±π/2 (velocity along Z_L): χ_i undefined; falls back to χ_i = 0.
@@ -28,11 +36,33 @@ import jax.numpy as jnp
 _TINY = 1e-12
 
 
+def _norm_from_sq(sq):
+    pos = sq > 0
+    # else-branch ``sq * 0.0``: 0 for sq == 0, but NaN for a NaN vector, so a
+    # non-finite state is not reported as a zero range (a fake collision).
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), sq * 0.0)
+
+
 def safe_norm(v, axis=-1):
     """Euclidean norm with a finite gradient at 0 (double-where)."""
-    sq = jnp.sum(v * v, axis=axis)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+    return _norm_from_sq(jnp.sum(v * v, axis=axis))
+
+
+def dot(a, b):
+    """a · b of two 3-vectors (component axis first, batch axes broadcast)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross(a, b):
+    """a × b of two 3-vectors (component axis first)."""
+    return jnp.stack([a[1] * b[2] - a[2] * b[1],
+                      a[2] * b[0] - a[0] * b[2],
+                      a[0] * b[1] - a[1] * b[0]])
+
+
+def norm(v):
+    """|v| of a 3-vector (component axis first) with a finite gradient at 0."""
+    return _norm_from_sq(dot(v, v))
 
 
 class LOSFrame(NamedTuple):
@@ -54,22 +84,24 @@ class Direction(NamedTuple):
 
 def los_frame(rel_pos) -> tuple[LOSFrame, jnp.ndarray]:
     """LOS frame and range from the relative position ``p_T − p_P``."""
-    r = safe_norm(rel_pos)
+    r = norm(rel_pos)
     X = rel_pos / jnp.where(r > 0, r, 1.0)
-    # e_z × X_L = cθ · Y_L; cθ → 0 (LOS vertical) falls back to Y_L = e_y.
-    ezx = jnp.stack([-X[1], X[0], jnp.zeros_like(X[0])])
-    c_theta = safe_norm(ezx)
+    # e_z × X_L = cθ · Y_L = (−X_y, X_x, 0); cθ → 0 (LOS vertical) falls back to Y_L = e_y.
+    c_theta = _norm_from_sq(X[0] * X[0] + X[1] * X[1])
     ok = c_theta > 1e-9
-    Y = jnp.where(ok, ezx / jnp.where(ok, c_theta, 1.0), jnp.array([0.0, 1.0, 0.0], X.dtype))
-    Z = jnp.cross(X, Y)
+    inv = 1.0 / jnp.where(ok, c_theta, 1.0)
+    zero = jnp.zeros_like(X[0])
+    Y = jnp.stack([jnp.where(ok, -X[1] * inv, zero), jnp.where(ok, X[0] * inv, zero + 1.0), zero])
+    # Z = X × Y with Y_z = 0.
+    Z = jnp.stack([-X[2] * Y[1], X[2] * Y[0], X[0] * Y[1] - X[1] * Y[0]])
     return LOSFrame(X, Y, Z), r
 
 
 def direction_in_los(unit_v, frame: LOSFrame) -> Direction:
     """Direction cosines of a unit vector in the LOS frame (γ, χ without angles)."""
-    cgcx = unit_v @ frame.X
-    cgsx = unit_v @ frame.Y
-    sg = unit_v @ frame.Z
+    cgcx = dot(unit_v, frame.X)
+    cgsx = dot(unit_v, frame.Y)
+    sg = dot(unit_v, frame.Z)
     cg2 = cgcx * cgcx + cgsx * cgsx
     ok = cg2 > _TINY
     cg = jnp.where(ok, jnp.sqrt(jnp.where(ok, cg2, 1.0)), 0.0)
@@ -81,7 +113,7 @@ def direction_in_los(unit_v, frame: LOSFrame) -> Direction:
 
 def unit_velocity(v, frame: LOSFrame):
     """Speed and velocity direction; a zero velocity points along X_L."""
-    speed = safe_norm(v)
+    speed = norm(v)
     ok = speed > _TINY
     X = jnp.where(ok, v / jnp.where(ok, speed, 1.0), frame.X)
     return speed, X
@@ -149,5 +181,5 @@ def relative_state(p_P, v_P, p_T, v_T) -> RelativeState:
     V_P, g_P, c_P = angles(v_P)
     V_T, g_T, c_T = angles(v_T)
     return RelativeState(r, theta, psi, V_P, g_P, c_P, V_T, g_T, c_T,
-                         v_rel @ frame.X, (v_rel @ frame.Z) / r,
-                         (v_rel @ frame.Y) / (r * jnp.cos(theta)))
+                         dot(v_rel, frame.X), dot(v_rel, frame.Z) / r,
+                         dot(v_rel, frame.Y) / (r * jnp.cos(theta)))

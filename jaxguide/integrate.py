@@ -4,8 +4,15 @@ Guidance runs at its own rate with a zero-order hold: the command is
 recomputed every ``params.guidance_period_steps`` steps (1 = every step, the
 default) and held, piecewise constant, through the integrator's stages.  The
 target's random maneuver and the random disturbance are piecewise constant on
-the step grid too, drawn from ``fold_in(key, segment)``: a function of the
-engagement key and time only, so results do not depend on batching.
+the step grid too, drawn by :func:`uniform_draw`, a counter-based hash of
+(key, stream, segment index): a function of the engagement key and time only,
+so results do not depend on batching.
+
+A batch is simulated in structure-of-arrays layout: :func:`simulate_batch`
+moves the batch axis of every parameter to the end (3-vectors become
+``(3, B)``, :mod:`jaxguide.frames`) and runs the same elementwise code as
+:func:`simulate`, so each step is a handful of fused loops over contiguous
+per-component arrays instead of ``vmap``-ed ``(B, 3)`` operations.
 
 Streaming metrics live in the carry (:mod:`jaxguide.metrics`); a trajectory
 is recorded only when ``SimConfig.save_stride`` is set, every that many steps.
@@ -21,7 +28,7 @@ import jax.numpy as jnp
 
 from . import metrics
 from .engagement import EngagementState, derivatives, geometry, initial_state, step_actuations
-from .frames import safe_norm
+from .frames import norm
 from .guidance import Command, guidance
 from .params import EngagementParams, SimConfig
 
@@ -44,15 +51,60 @@ def euler_step(f: Callable, t, s, dt):
 INTEGRATORS = {"rk4": rk4_step, "euler": euler_step}
 
 
-def _segment_draw(key, stream: int, k, dt, hold):
-    """Uniform [−1, 1]³ draw held over segments of ``hold`` s, on the step grid."""
-    seg = jnp.floor((k.astype(jnp.result_type(float)) + 0.5) * dt / hold).astype(jnp.int32)
-    sub = jax.random.fold_in(jax.random.fold_in(key, stream), seg)
-    return jax.random.uniform(sub, (3,), minval=-1.0, maxval=1.0)
+_M1 = 0x7FEB352D   # lowbias32 multipliers (C. Wellons, "hash prospector")
+_M2 = 0x846CA68B
+_GOLDEN = 0x9E3779B9
+
+
+def _mix32(x):
+    """A 32-bit integer finalizer (bijective, full avalanche); uint32 in and out."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(_M1)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(_M2)
+    return x ^ (x >> 16)
+
+
+def key_words(key):
+    """The two uint32 words of a PRNG key (a raw ``uint32[..., 2]`` or a typed key)."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    key = jnp.asarray(key).astype(jnp.uint32)
+    return key[..., 0], key[..., 1]
+
+
+def stream_key(k0, k1, stream: int):
+    """Per-engagement, per-stream 32-bit seed of :func:`uniform_draw` (loop-invariant)."""
+    return _mix32(k0 ^ _mix32(k1 + jnp.uint32((stream + 1) * _GOLDEN & 0xFFFFFFFF)))
+
+
+def uniform_draw(skey, seg):
+    """Uniform draw in (−1, 1)³ (component axis first), a pure function of (stream key, segment).
+
+    Counter-based: ``h_c = mix(mix(skey ^ mix(seg)) + c·φ)`` for channel c,
+    with ``mix`` the lowbias32 finalizer and φ the golden-ratio constant; the
+    top 24 bits give ``u = (j − 2²³ + ½) 2⁻²³``, exact and symmetric in both
+    float32 and float64 (so f32 and f64 runs draw the same maneuver).  Not a
+    cryptographic generator; about 60 integer operations per step instead of
+    the ~10 rolled threefry rounds of ``fold_in`` + ``uniform``.
+    """
+    h = _mix32(skey ^ _mix32(jnp.asarray(seg).astype(jnp.uint32)))
+    fdt = jnp.result_type(float)
+    out = []
+    for c in range(3):
+        hc = _mix32(h + jnp.uint32(c * _GOLDEN & 0xFFFFFFFF)) if c else _mix32(h)
+        j = (hc >> 8).astype(jnp.int32) - (1 << 23)
+        out.append((j.astype(fdt) + 0.5) * (2.0 ** -23))
+    return jnp.stack(out)
+
+
+def segment_index(k, dt, hold):
+    """Index of the ``hold``-s segment holding step k (piecewise constant on the step grid)."""
+    return jnp.floor((k.astype(jnp.result_type(float)) + 0.5) * dt / hold).astype(jnp.int32)
 
 
 def _record(t, s: EngagementState, cmd: Command):
-    return dict(t=t, p_P=s.p_P, v_P=s.v_P, p_T=s.p_T, v_T=s.v_T, a_r=cmd.a_r,
+    return dict(t=t + jnp.zeros_like(cmd.a_r), p_P=s.p_P, v_P=s.v_P, p_T=s.p_T, v_T=s.v_T, a_r=cmd.a_r,
                 a_gamma=cmd.a_gamma, a_chi=cmd.a_chi, U=cmd.U, z=cmd.z, J=cmd.J, D=cmd.D)
 
 
@@ -69,16 +121,32 @@ def simulate(key, params: EngagementParams, config: SimConfig):
         and, when ``config.save_stride`` is set, a dict of arrays sampled every
         ``save_stride`` steps from t = 0 (else ``None``).
     """
+    k0, k1 = key_words(key)
+    return _simulate(k0, k1, params, config)
+
+
+def make_step(k0, k1, params: EngagementParams, config: SimConfig):
+    """Initial scan carry and the one-step function ``step(carry, k) -> (carry, None)``.
+
+    Parameters of any batch shape (3-vectors ``(3, *batch)``).  Exposed so the
+    cost of exactly one step can be compiled and inspected
+    (:func:`jaxguide.bench.step_cost`).
+    """
     dt, n_steps = config.dt, config.n_steps
     step_fn = INTEGRATORS[config.integrator]
     gains, bounds, limits = params.gains, params.bounds, params.limits
     ss_start = int(round((1.0 - config.ss_fraction) * n_steps))
-    zeros3 = jnp.zeros((3,), jnp.result_type(float))
+    zeros3 = jnp.zeros((3,) + jnp.shape(bounds.r_d), jnp.result_type(float))
 
     s0 = initial_state(params)
     g0 = geometry(s0)
     cmd0 = guidance(g0.inputs, gains, bounds, limits, config.law)
     acc0 = metrics.init(g0.inputs.r, bounds, g0.inputs.V_P - bounds.V_d)
+    if config.random_inputs:
+        skey_T, skey_D = stream_key(k0, k1, 0), stream_key(k0, k1, 1)
+
+    stride = config.save_stride or n_steps
+    padded = -(-n_steps // stride) * stride != n_steps   # static: only then can a step be inactive
 
     def step(carry, k):
         s, held, acc = carry
@@ -88,19 +156,27 @@ def simulate(key, params: EngagementParams, config: SimConfig):
         update = (k % params.guidance_period_steps) == 0
         held = jax.tree_util.tree_map(lambda a, b: jnp.where(update, a, b), new, held)
         if config.random_inputs:
-            u_T = _segment_draw(key, 0, k, dt, params.target.body_hold)
-            u_D = _segment_draw(key, 1, k, dt, params.disturbance.rand_hold)
+            u_T = uniform_draw(skey_T, segment_index(k, dt, params.target.body_hold))
+            u_D = uniform_draw(skey_D, segment_index(k, dt, params.disturbance.rand_hold))
         else:
             u_T = u_D = zeros3
         act_P, act_T = step_actuations(t + 0.5 * dt, s, g, held.body, params, u_T, u_D)
         s_next = step_fn(lambda tt, ss: derivatives(tt, ss, act_P, act_T, params), t, s, dt)
-        active = k < n_steps
-        s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), s_next, s)
-        r = safe_norm(s_next.p_T - s_next.p_P)
-        v_err = safe_norm(s_next.v_P) - bounds.V_d
+        active = (k < n_steps) if padded else True
+        if padded:
+            s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), s_next, s)
+        r = norm(s_next.p_T - s_next.p_P)
+        v_err = norm(s_next.v_P) - bounds.V_d
         acc = metrics.update(acc, t + dt, r, v_err, held, bounds, dt, (k + 1) > ss_start, active)
         return (s_next, held, acc), None
 
+    return (s0, cmd0, acc0), step
+
+
+def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
+    """The simulator on parameters of any batch shape (3-vectors ``(3, *batch)``)."""
+    dt, n_steps = config.dt, config.n_steps
+    carry0, step = make_step(k0, k1, params, config)
     stride = config.save_stride or n_steps
     n_outer = -(-n_steps // stride)
 
@@ -110,12 +186,33 @@ def simulate(key, params: EngagementParams, config: SimConfig):
         t_end = jnp.minimum((j + 1) * stride, n_steps) * dt
         return carry, (_record(t_end, s, held) if config.save_stride else None)
 
-    (_, _, acc), recs = jax.lax.scan(block, (s0, cmd0, acc0), jnp.arange(n_outer, dtype=jnp.int32))
+    (_, _, acc), recs = jax.lax.scan(block, carry0, jnp.arange(n_outer, dtype=jnp.int32))
     traj = None
     if config.save_stride:
-        first = _record(jnp.zeros_like(bounds.r_d), s0, cmd0)
+        first = _record(jnp.zeros_like(params.bounds.r_d), carry0[0], carry0[1])
         traj = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, recs)
     return metrics.finalize(acc), traj
+
+
+def to_soa(params: EngagementParams) -> EngagementParams:
+    """Batch-leading parameters (leaves ``(B,)``, ``(B, 3)``) to the simulator's layout
+    (``(B,)``, ``(3, B)``)."""
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1), params)
+
+
+def simulate_soa(keys, params: EngagementParams, config: SimConfig):
+    """:func:`simulate_batch` without ``jit`` (for ``shard_map`` or an outer ``jit``).
+
+    Same inputs and outputs as :func:`simulate_batch`; the batch runs as
+    structure-of-arrays (no ``vmap``), each engagement computing exactly what
+    :func:`simulate` computes for it.
+    """
+    k0, k1 = key_words(keys)
+    m, traj = _simulate(k0, k1, to_soa(params), config)
+    if traj is not None:
+        # (n_rec, B) -> (B, n_rec);  (n_rec, 3, B) -> (B, n_rec, 3)
+        traj = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), traj)
+    return m, traj
 
 
 @functools.partial(jax.jit, static_argnames="config")
@@ -126,5 +223,10 @@ def simulate_jit(key, params: EngagementParams, config: SimConfig):
 
 @functools.partial(jax.jit, static_argnames="config")
 def simulate_batch(keys, params: EngagementParams, config: SimConfig):
-    """``simulate`` vmapped over a leading batch axis of ``keys`` and every param leaf."""
-    return jax.vmap(simulate, in_axes=(0, 0, None))(keys, params, config)
+    """``simulate`` over a leading batch axis of ``keys`` and every param leaf.
+
+    Equivalent to ``jax.vmap(simulate, in_axes=(0, 0, None))`` (same outputs,
+    batch axis first) but laid out as structure-of-arrays, see
+    :func:`simulate_soa`.
+    """
+    return simulate_soa(keys, params, config)

@@ -49,7 +49,7 @@ def init(r, bounds: Bounds, v_err) -> Accumulator:
     zero = jnp.zeros_like(eps)
     out = _outside(eps, bounds)
     return Accumulator(eps, eps, jnp.minimum(bounds.b - eps, eps + bounds.a), r, out,
-                       jnp.where(out, zero, jnp.nan), zero, jnp.zeros((), jnp.int32),
+                       jnp.where(out, zero, jnp.nan), zero, jnp.zeros(jnp.shape(eps), jnp.int32),
                        zero, zero, zero, zero, ~jnp.isfinite(eps), eps, v_err)
 
 
@@ -89,8 +89,8 @@ def update(acc: Accumulator, t, r, v_err, cmd: Command, bounds: Bounds, dt,
         a_chi_peak=upd(acc.a_chi_peak, jnp.maximum(acc.a_chi_peak, jnp.abs(cmd.a_chi))),
         effort=upd(acc.effort, acc.effort + cmd.J * dt),
         nonfinite=acc.nonfinite | (active & ~finite),
-        eps_last=jnp.where(active, eps, acc.eps_last),
-        v_err_last=jnp.where(active, v_err, acc.v_err_last),
+        eps_last=upd(acc.eps_last, eps),
+        v_err_last=upd(acc.v_err_last, v_err),
     )
 
 

@@ -212,6 +212,10 @@ class EngagementParams:
                    jnp.asarray(guidance_period_steps, dtype=jnp.int32))
 
     def replace(self, **changes) -> "EngagementParams":
+        # A bare Python int would become a weakly typed leaf and recompile.
+        if "guidance_period_steps" in changes:
+            changes["guidance_period_steps"] = jnp.asarray(changes["guidance_period_steps"],
+                                                           dtype=jnp.int32)
         return dataclasses.replace(self, **changes)
 
 

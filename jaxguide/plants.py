@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from . import fastmath
 from .params import DisturbanceSpec
 
 PLANTS = ("kinematic", "uncertain")
@@ -38,7 +39,7 @@ def disturbance_for(plant: str) -> DisturbanceSpec:
 
 def disturbance(t, spec: DisturbanceSpec, unit_draw):
     """d(t) = amp ⊙ sin(ω t + φ) + rand_amp ⊙ u, body components (r, γ, χ)."""
-    return spec.amp * jnp.sin(spec.omega * t + spec.phase) + spec.rand_amp * unit_draw
+    return spec.amp * fastmath.sin(spec.omega * t + spec.phase) + spec.rand_amp * unit_draw
 
 
 def achieved_acceleration(t, command_body, spec: DisturbanceSpec, unit_draw):

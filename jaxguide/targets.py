@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from . import frames
+from . import fastmath, frames
 from .params import TargetSpec
 
 
@@ -26,7 +26,7 @@ def initial_velocity(spec: TargetSpec, los0: frames.LOSFrame):
 
 def inertial_acceleration(t, spec: TargetSpec):
     """d/dt of the sinusoidal velocity: A ω cos(ω t + φ)."""
-    return spec.sin_amp * spec.sin_omega * jnp.cos(spec.sin_omega * t + spec.sin_phase)
+    return spec.sin_amp * spec.sin_omega * fastmath.cos(spec.sin_omega * t + spec.sin_phase)
 
 
 def body_acceleration(spec: TargetSpec, unit_draw):
