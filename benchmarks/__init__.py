@@ -1,0 +1,1 @@
+"""Throughput benchmarks of jaxguide against peer implementations (not installed; run from the repo root)."""
