@@ -12,7 +12,8 @@ import importlib
 import sys
 import warnings
 
-COMMAND_MODULES = ("jaxguide.cmd_simulate", "jaxguide.cmd_sweep")
+COMMAND_MODULES = ("jaxguide.cmd_simulate", "jaxguide.cmd_sweep", "jaxguide.cmd_report",
+                   "jaxguide.cmd_bench")
 
 
 def _enable_x64_early(argv) -> None:

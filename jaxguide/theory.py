@@ -76,3 +76,82 @@ def target_speed_bound(params: EngagementParams):
     t = params.target
     v = np.abs(np.asarray(t.V_T0)) + _norm3(t.v_offset) + _norm3(t.sin_amp)
     return np.where(_norm3(t.body_amax) > 0, np.inf, v)
+
+
+def sliding_residual_bound(delta, K2, phi, h):
+    """Bound z̄ on the steady-state sliding variable |z| = |ṙ − α|, in m/s.
+
+    The closed loop gives ż = −K2 s(z) − B(ε)ε + Δ with s the switching term.
+
+    * Boundary layer (φ > 0): the fixed point of ż = −K2 z/φ + Δ is
+      z = φΔ/K2, so |z_ss| ≤ φ|Δ|/K2 (needs |Δ| < K2 so the layer is entered).
+      This holds for the sampled loop z⁺ = z(1 − hK2/φ) + hΔ only when the
+      layer is resolved by the sampling, φ ≥ K2 h; a thinner layer acts like
+      the exact sign below.
+    * Exact sign (φ = 0) sampled with a zero-order hold of period h: z crosses
+      0 and overshoots by at most one held step, so it chatters with
+      |z| ≲ (K2 + |Δ|) h.  (The continuous-time sliding mode would give z → 0.)
+
+    The printed Δ/K2 is dimensionless while z is in m/s: neither regime
+    reproduces it.  The barrier term B(ε)ε = O(ε/c²) is neglected, as in the
+    paper.
+    """
+    delta = np.abs(np.asarray(delta, dtype=float))
+    K2, phi, h = (np.asarray(x, dtype=float) for x in (K2, phi, h))
+    z_chatter = (K2 + delta) * h
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_layer = np.where(phi > 0, phi * delta / K2, np.inf)
+    resolved = (phi > 0) & (phi >= K2 * h)
+    return np.where(resolved, z_layer, np.maximum(np.where(phi > 0, z_layer, 0.0), z_chatter))
+
+
+def ss_bound_corrected(delta, a, b, K1, K2, phi, h):
+    """A corrected steady-state range-error bound, in m (NaN where none is derived).
+
+    Derivation (ERRATA.md, "The steady-state claim").  On the sliding
+    dynamics, ż = −K2 s(z) − B(ε)ε + Δ:
+
+    1. |z_ss| ≤ z̄ (:func:`sliding_residual_bound`): φ|Δ|/K2 in a boundary
+       layer sat(z/φ) resolved by the guidance period (φ ≥ K2 h, |Δ| < K2),
+       else the chattering amplitude (K2 + |Δ|) h of the exact sign sampled
+       with a zero-order hold of period h = guidance_period_steps · dt.
+       (z is in m/s; the printed z_ss = Δ/K2 is dimensionally wrong.)
+    2. ε̇ = z + α(ε) with α = −K1 (c² − ε²) ε³ and c the ACTIVE bound (b for
+       ε > 0, a for ε ≤ 0); ε̇ = 0 gives K1 (c² − ε²) |ε|³ = |z| ≤ z̄.  The
+       sign of ε is not known in advance, so c = min(a, b):
+
+           |ε_ss| ≤ ε*,   K1 (min(a,b)² − ε*²) ε*³ = z̄,
+
+       ≈ (z̄ / (K1 min(a,b)²))^(1/3) for ε* ≪ min(a, b).  The printed bound
+       uses max(a, b), the optimistic side.  ε* is the smallest root, found
+       by bisection on (0, c√(3/5)] where the left side increases; if
+       z̄/K1 exceeds its maximum 0.4·0.6^1.5·c⁵ there is no quasi-static
+       equilibrium inside the safe set and the result is NaN, as it is for
+       |Δ| ≥ K2 (no sliding mode).
+
+    This is a *steady-state* bound: ε̇ = α(ε) ≈ −K1 c² ε³ near 0 converges
+    only algebraically, ε(t) ≈ ε0 / √(1 + 2 K1 c² ε0² t), so a finite run's
+    trailing mean |ε| can exceed it long after the reaching phase.
+
+    Args:
+        delta: bound on |Δ| (target maneuver plus disturbance), m/s².
+        a, b: range-error bounds, m.  K1, K2: gains.  phi: boundary-layer
+        width (0 = exact sign), m/s.  h: guidance (zero-order-hold) period, s.
+    """
+    delta = np.abs(np.asarray(delta, dtype=float))
+    a, b, K1, K2 = (np.asarray(x, dtype=float) for x in (a, b, K1, K2))
+    c = np.minimum(a, b)
+    zbar = sliding_residual_bound(delta, K2, phi, h)
+    target = zbar / K1
+    hi = c * np.sqrt(0.6)
+    g_max = (c * c - hi * hi) * hi**3
+    lo = np.zeros_like(target * hi)
+    top = np.broadcast_to(hi, lo.shape).copy()
+    for _ in range(80):
+        mid = 0.5 * (lo + top)
+        below = (c * c - mid * mid) * mid**3 < target
+        lo = np.where(below, mid, lo)
+        top = np.where(below, top, mid)
+    eps = np.where(target == 0, 0.0, top)
+    ok = (delta < K2) & np.isfinite(target) & (target <= g_max)
+    return np.where(ok, eps, np.nan)

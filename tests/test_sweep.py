@@ -1,0 +1,363 @@
+"""The sweep engine: determinism across chunking, one compile, resume after kill -9,
+rerun equality, streaming metrics vs the stored trajectory, non-finite engagements,
+the steady-state bound columns and the CLI."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from jaxguide import api, cli, studies, sweep, theory
+from jaxguide.metrics import METRIC_NAMES
+from jaxguide.validation import InputError
+
+TWO_PI = 2 * math.pi
+
+# Small but complete: grid, LHS dispersions, a random body-frame maneuver, the MT
+# sinusoid, random and sinusoidal disturbances, a guidance period.  15 engagements.
+STUDY = {
+    "seed": 12,
+    "samples": 5,
+    "sampler": "lhs",
+    "sim": {"tf": 2.0, "dt": 0.01},
+    "base": {"scenario": "MT", "plant": "kinematic", "guidance_dt": 0.02},
+    "target": {"family": "scenario", "body_amax": [0.2, 1.0, 1.0], "body_hold": 0.3,
+               "V_T0": {"dist": "uniform", "low": 0.5, "high": 2.0}},
+    "disturbance": {"amp": 0.5, "rand_amp": 0.3, "rand_hold": 0.25},
+    "grid": {"K2": [4.0, 15.0, 30.0]},
+    "dispersion": {
+        "r0": {"dist": "uniform", "low": 10.0, "high": 20.0},
+        "theta0": {"dist": "uniform", "low": -0.4, "high": 0.4},
+        "psi0": {"dist": "uniform", "low": -3.0, "high": 3.0},
+        "gamma_P0": {"dist": "normal", "mean": 0.17, "std": 0.2, "low": -0.8, "high": 0.8},
+        "chi_P0": {"dist": "uniform", "low": -0.8, "high": 0.8},
+        "V_P0": {"dist": "uniform", "low": 6.0, "high": 10.0},
+    },
+}
+
+
+def make_plan(raw=None, **changes):
+    raw = copy.deepcopy(raw or STUDY)
+    raw.update(changes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return studies.expand(studies.load_study(raw))
+
+
+def frames_identical(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True),
+                                  check_exact=True)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """One sweep on disk through the CLI (chunk 4: 4 chunks, the last padded)."""
+    d = tmp_path_factory.mktemp("sweep") / "run"
+    f = d.parent / "study.toml"
+    f.write_text(studies.dumps_toml(STUDY))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert cli.main(["sweep", str(f), "--out", str(d), "--chunk", "4"]) == 0
+    return d
+
+
+# ---------------------------------------------------------------- determinism
+
+
+def test_identical_for_chunk_sizes_and_padding():
+    plan = make_plan()
+    ref = sweep.run_plan(plan, chunk=1)                  # every engagement alone, no padding
+    assert len(ref) == 15 and ref["status"].eq("ok").any()
+    # the table is the plan's, row for row (inputs, labels, grid values)
+    for c in ["id", "cell", "sample", "grid.K2", *studies.INPUT_COLUMNS]:
+        np.testing.assert_array_equal(ref[c].to_numpy(), plan.table[c].to_numpy())
+    for chunk in (7, 64):                                # 7+7+1 (padded to 7); 64 -> one chunk of 15
+        frames_identical(sweep.run_plan(plan, chunk=chunk), ref)
+    runner = sweep.ChunkRunner(plan.config, plan.study.seed)
+    frames_identical(sweep._compute_chunk(plan, runner, 64, 0), ref)   # 15 rows padded to 64
+
+
+def test_one_compile_per_study():
+    import jax
+
+    plan = make_plan(sim={"tf": 1.37, "dt": 0.01})       # a config no other test compiles
+    runner = sweep.ChunkRunner(plan.config, plan.study.seed)
+    with jax.log_compiles(True):
+        for j in range(4):                               # 4 chunks of 4, the last padded
+            sweep._compute_chunk(plan, runner, 4, j)
+    assert runner.compiles == 1
+
+
+# ---------------------------------------------------------------- storage and resume
+
+
+def test_run_directory_contents(run_dir):
+    assert sorted(p.name for p in (run_dir / "chunks").iterdir()) == [
+        f"chunk_{j:06d}.parquet" for j in range(4)]
+    meta = json.loads((run_dir / "meta.json").read_text())
+    for k in ("jaxguide_version", "jax_version", "device", "seed", "chunk", "wall_time_s",
+              "engagement_steps_per_s", "n_engagements", "n_chunks"):
+        assert k in meta, k
+    assert meta["n_engagements"] == 15 and meta["n_chunks"] == 4 and meta["chunk"] == 4
+    assert meta["status"] == "complete" and meta["compiles"] == 1
+    df = pd.read_parquet(run_dir / "results.parquet")
+    assert len(df) == 15 and list(df["id"]) == list(range(15))
+    for c in ("status", *METRIC_NAMES, *sweep.SS_COLUMNS, "grid.K2", *studies.INPUT_COLUMNS):
+        assert c in df.columns, c
+    # results.parquet holds no wall-clock values: equal to an in-memory run
+    frames_identical(df, sweep.run_plan(make_plan(), chunk=15))
+    assert studies.load_study(run_dir / "study.toml").fingerprint() == make_plan().study.fingerprint()
+
+
+def _sweep_cmd(study_file, out, *extra):
+    return [sys.executable, "-m", "jaxguide.cli", "sweep", str(study_file), "--out", str(out), *extra]
+
+
+def test_resume_after_kill_equals_uninterrupted(tmp_path):
+    raw = copy.deepcopy(STUDY)
+    raw.update(samples=12, sim={"tf": 5.0, "dt": 0.01})   # 36 engagements, 18 chunks of 2
+    f = tmp_path / "study.toml"
+    f.write_text(studies.dumps_toml(raw))
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.Popen(_sweep_cmd(f, out, "--chunk", "2"), env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list((out / "chunks").glob("chunk_*.parquet"))) >= 2:
+                break
+            time.sleep(0.005)
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    chunks = sorted((out / "chunks").glob("chunk_*.parquet"))
+    assert len(chunks) >= 2
+    # If the run got further than we wanted, interrupt it by hand: drop the merge and
+    # half the chunks (a kill between chunk writes leaves exactly this).
+    (out / "results.parquet").unlink(missing_ok=True)
+    if len(chunks) > 9:
+        for p in chunks[1::2]:
+            p.unlink()
+    (out / "chunks" / ".chunk_000003.parquet.tmp-99999").write_bytes(b"partial")
+    kept = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk_*.parquet")}
+    missing = 18 - len(kept)
+    assert missing > 0
+
+    r = subprocess.run(_sweep_cmd(f, out, "--resume"), env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["invocations"][-1]["chunks_computed"] == missing
+    for name, mtime in kept.items():                     # finished chunks were not recomputed
+        assert (out / "chunks" / name).stat().st_mtime_ns == mtime
+    assert not list((out / "chunks").glob(".*tmp*"))
+
+    # uninterrupted reference, in this process (other chunk size, other device count)
+    ref_dir = tmp_path / "ref"
+    plan = make_plan(raw)
+    sweep.run_plan(plan, out=ref_dir, chunk=2)
+    a = pd.read_parquet(out / "results.parquet")
+    b = pd.read_parquet(ref_dir / "results.parquet")
+    frames_identical(a, b)
+    assert (out / "results.parquet").read_bytes() == (ref_dir / "results.parquet").read_bytes()
+    # resuming a complete run recomputes nothing and leaves the file unchanged
+    before = (out / "results.parquet").read_bytes()
+    r = subprocess.run(_sweep_cmd(f, out, "--resume"), env=env, capture_output=True, text=True)
+    assert r.returncode == 0 and (out / "results.parquet").read_bytes() == before
+
+
+def test_resume_refuses_other_study_and_existing_dir(run_dir, tmp_path):
+    other = copy.deepcopy(STUDY)
+    other["grid"] = {"K2": [4.0, 15.0, 31.0]}
+    with pytest.raises(InputError, match=r"--resume: the study differs .*differing: axes"):
+        sweep.run_plan(make_plan(other), out=run_dir, resume=True)
+    with pytest.raises(InputError, match="already holds a sweep; pass --resume"):
+        sweep.run_plan(make_plan(), out=run_dir)
+    with pytest.raises(InputError, match="--chunk: 5 differs"):
+        sweep.run_plan(make_plan(), out=run_dir, chunk=5, resume=True)
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "notes.txt").write_text("x")
+    with pytest.raises(InputError, match="not a sweep directory"):
+        sweep.run_plan(make_plan(), out=junk)
+
+
+def test_resume_recomputes_corrupt_chunk(tmp_path):
+    plan = make_plan()
+    out = tmp_path / "r"
+    ref = sweep.run_plan(plan, out=out, chunk=4)
+    (out / "chunks" / "chunk_000002.parquet").write_bytes(b"not parquet")
+    (out / "results.parquet").unlink()
+    df = sweep.run_plan(plan, out=out, resume=True)
+    assert df.attrs["run"]["chunks_computed"] == 1
+    frames_identical(df, ref)
+
+
+# ---------------------------------------------------------------- rerun
+
+
+@pytest.fixture(scope="module")
+def rerun_out(run_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rerun")
+    assert cli.main(["rerun", str(run_dir), "--id", "11", "--out", str(out)]) == 0
+    return out
+
+
+def test_rerun_files_and_bitwise_metrics(rerun_out):
+    for name in ("trajectory.parquet", "metrics.json", "trajectory_3d.png", "errors.png", "controls.png"):
+        assert (rerun_out / name).stat().st_size > 0, name
+    doc = json.loads((rerun_out / "metrics.json").read_text())
+    assert doc["id"] == 11
+    assert doc["comparison"]["equal"] == "bitwise", doc["comparison"]
+
+
+def test_sampled_values_reach_the_simulation(run_dir, rerun_out):
+    row = pd.read_parquet(run_dir / "results.parquet").set_index("id").loc[11]
+    t0 = pd.read_parquet(rerun_out / "trajectory.parquet").iloc[0]
+    assert t0["t"] == 0.0
+    rel = lambda x, y: abs(x - y) <= 2e-6 * max(1.0, abs(y))  # noqa: E731  (float32)
+    assert rel(t0["r"], row["r0"]) and rel(t0["V_P"], row["V_P0"])
+    # MT target (family "scenario"): v_T(0) = V_T0 X_L(theta0, psi0) + v_offset (gamma_T0 = chi_T0 = 0)
+    th, ps = row["theta0"], row["psi0"]
+    X_L = np.array([math.cos(th) * math.cos(ps), math.cos(th) * math.sin(ps), math.sin(th)])
+    v_T = row["target.V_T0"] * X_L + np.array([row[f"target.v_offset_{c}"] for c in "xyz"])
+    assert rel(t0["V_T"], float(np.linalg.norm(v_T)))
+    assert rel(t0["theta"], row["theta0"])
+    assert rel(t0["gamma_P"], row["gamma_P0"]) and rel(t0["chi_P"], row["chi_P0"])
+    d_psi = (t0["psi"] - row["psi0"] + math.pi) % TWO_PI - math.pi
+    assert abs(d_psi) < 2e-6
+    assert rel(t0["eps"], row["r0"] - row["r_d"])
+
+
+def test_streaming_metrics_equal_trajectory_metrics(run_dir, rerun_out):
+    row = pd.read_parquet(run_dir / "results.parquet").set_index("id").loc[11]
+    tr = pd.read_parquet(rerun_out / "trajectory.parquet")
+    n_steps = len(tr) - 1                                  # save_stride = 1: every step
+    assert n_steps == 200
+    eps, a, b = tr["eps"].to_numpy(np.float64), row["a"], row["b"]
+    close = lambda x, y, rtol=2e-6: np.isclose(x, y, rtol=rtol, atol=2e-6)  # noqa: E731
+    assert close(row["eps_min"], eps.min()) and close(row["eps_max"], eps.max())
+    assert close(row["eps_final"], eps[-1])
+    assert close(row["margin_min"], np.minimum(b - eps, eps + a).min())
+    assert close(row["r_min"], tr["r"].min())
+    assert close(row["v_err_final"], tr["v_err"].iloc[-1], rtol=1e-5)
+    assert bool(row["violated"]) == bool(((eps <= -a) | (eps >= b)).any())
+    flown = tr.iloc[1:]                                    # row i holds the command of step i-1
+    for ch in ("a_r", "a_gamma", "a_chi"):
+        assert close(row[f"{ch}_peak"], flown[ch].abs().max())
+    assert close(row["effort"], flown["J"].sum() * 0.01, rtol=1e-4)
+    ss_start = int(round(0.8 * n_steps))
+    assert close(row["eps_ss"], np.abs(eps[ss_start + 1:]).mean(), rtol=1e-4)
+
+
+def test_rerun_errors(run_dir, tmp_path):
+    with pytest.raises(InputError, match=r"--id: 15 is out of range"):
+        sweep.rerun(run_dir, 15, tmp_path / "x")
+    with pytest.raises(InputError, match="not a sweep directory"):
+        sweep.rerun(tmp_path, 0, tmp_path / "x")
+
+
+# ---------------------------------------------------------------- non-finite, views, CLI
+
+
+def test_diverging_engagement_is_recorded_and_sweep_finishes():
+    raw = copy.deepcopy(STUDY)
+    raw.update(samples=2, grid={"K1": [0.008, 1000.0]})    # K1 = 1000: RK4 fast mode explodes
+    df = sweep.run_plan(make_plan(raw), chunk=4)
+    by = df.groupby("grid.K1")["status"].agg(set)
+    assert by.loc[1000.0] == {"nonfinite"}
+    assert "nonfinite" not in by.loc[0.008]
+    bad = df[df["status"] == "nonfinite"]
+    assert bad["nonfinite"].all() and not bad["ss_bound_holds"].any()
+    assert not bad["ss_bound_corrected_holds"].any()
+    s = sweep.summarize(df)
+    assert s["nonfinite"] == 2 and s["engagements"] == 4
+
+
+def test_grid_view_one_row_per_cell(run_dir):
+    df = api.load_results(run_dir)
+    g = api.grid_view(df)
+    assert len(g) == 3 and g["K2"].tolist() == [4.0, 15.0, 30.0]
+    assert (g["n"] == 5).all() and g["cell"].tolist() == [0, 1, 2]
+    for c in ("violations", "violation_rate", "violation_rate_ucb95", "worst_margin_min",
+              "eps_ss_median", "eps_ss_p95", "effort_mean", "nonfinite"):
+        assert c in g.columns
+    viol = df.groupby("cell")["status"].apply(lambda s: (s == "violated").sum()).to_numpy()
+    np.testing.assert_array_equal(g["violations"].to_numpy(), viol)
+    np.testing.assert_allclose(g["worst_margin_min"], df.groupby("cell")["margin_min"].min())
+
+
+def test_run_study_api(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(studies.dumps_toml(STUDY))
+    df = api.run_study(f, samples=2, chunk=4)
+    assert len(df) == 6 and df.groupby("cell").size().tolist() == [2, 2, 2]
+    frames_identical(df, api.run_study(copy.deepcopy({**STUDY, "samples": 2}), chunk=7))
+
+
+def test_cli_progress_and_summary(run_dir, tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text(studies.dumps_toml(STUDY))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert cli.main(["sweep", str(f), "--out", str(tmp_path / "o"), "--chunk", "4",
+                         "--samples", "2"]) == 0
+    cap = capsys.readouterr()
+    assert "sweep: 6/6 engagements (100.0%)" in cap.err and "eng/s, ETA" in cap.err
+    for words in ("engagements:        6", "violations:", "nonfinite:", "worst margin_min:",
+                  "ss bound (printed)", "ss bound (corrected)"):
+        assert words in cap.out
+    # the stored study records the --samples override
+    assert studies.load_study(tmp_path / "o" / "study.toml").samples == 2
+
+
+# ---------------------------------------------------------------- steady-state bounds
+
+
+def test_ss_columns_follow_theory(run_dir):
+    df = pd.read_parquet(run_dir / "results.parquet")
+    hp = studies.params_from_table(df, host=True)
+    delta = theory.delta_bound(hp)
+    np.testing.assert_allclose(df["delta_bound"], delta)
+    # |a_T| <= ||(0.2, 1, 1)|| + ||A w|| of the MT sinusoid, and ||d|| <= ||(0.5 + 0.3) * 1||
+    aw = (1.5 * 4 * math.pi / 100, 8 * math.pi / 100)
+    np.testing.assert_allclose(delta, math.sqrt(2.04) + math.hypot(*aw) + 0.8 * math.sqrt(3))
+    np.testing.assert_allclose(df["guidance_h"], 0.02)
+    np.testing.assert_allclose(df["ss_bound_printed"], (delta / (15.0**2 * 0.008 * df["K2"])) ** (1 / 3))
+    assert (df["ss_bound_holds"] == (df["eps_ss"] <= df["ss_bound_printed"])).all()
+    assert df["k2_condition_met"].tolist() == (df["K2"] > 2.2 + sum(aw) + 0.8 * math.sqrt(3)).tolist()
+    assert df["k2_condition_met_tight"].tolist() == (df["K2"] > delta).tolist()
+
+
+def test_ss_bound_corrected_regimes():
+    a, b, K1 = 5.0, 15.0, 0.008
+    # exact sign: z = (K2 + D) h; boundary layer resolved (phi >= K2 h): z = phi D / K2
+    z_sign = (30 + 0.3) * 0.01
+    z_layer = 0.5 * 0.3 / 30
+    for phi, z in ((0.0, z_sign), (0.5, z_layer)):
+        eps = theory.ss_bound_corrected(0.3, a, b, K1, 30.0, phi, 0.01)
+        assert K1 * (a * a - eps * eps) * eps**3 == pytest.approx(z, rel=1e-9)   # uses min(a, b)
+        assert eps >= (z / (K1 * a * a)) ** (1 / 3)                           # the approximation
+    # a layer thinner than one sampled step acts like the exact sign
+    thin = theory.ss_bound_corrected(0.3, a, b, K1, 30.0, 0.1, 0.01)
+    assert thin == pytest.approx(theory.ss_bound_corrected(0.3, a, b, K1, 30.0, 0.0, 0.01))
+    # no sliding mode (|D| >= K2) or no equilibrium inside the safe set: NaN
+    assert np.isnan(theory.ss_bound_corrected(31.0, a, b, K1, 30.0, 0.0, 0.01))
+    assert np.isnan(theory.ss_bound_corrected(1.0, a, b, 1e-6, 30.0, 0.0, 1.0))
+    assert theory.ss_bound_corrected(0.0, a, b, K1, 30.0, 0.5, 0.01) == 0.0
+    # the printed formula uses max(a, b): optimistic by (max/min)^(2/3) at equal z
+    assert theory.ss_bound_printed(1.0, a, b, K1, 1.0) == pytest.approx((1.0 / (b * b * K1)) ** (1 / 3))
+    out = theory.ss_bound_corrected(np.array([0.1, 0.2, 50.0]), a, b, K1, 30.0, 0.5, 0.01)
+    assert out.shape == (3,) and np.isfinite(out[:2]).all() and np.isnan(out[2])
