@@ -19,7 +19,7 @@ from .sweep import load_results, rerun, summarize  # noqa: F401  (re-exported)
 
 def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
               samples: int | None = None, resume: bool = False, progress=None,
-              devices=None) -> pd.DataFrame:
+              devices=None, scheduler=None) -> pd.DataFrame:
     """Parse, validate, expand and run a study; returns one row per engagement.
 
     Args:
@@ -32,7 +32,11 @@ def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
         samples: override of the study's ``samples`` per grid cell.
         resume: continue an interrupted run in ``out``.
         progress: callback receiving a :class:`jaxguide.sweep.Progress` per chunk.
-        devices: devices to split each chunk over (default: all local devices).
+        devices: devices to split each chunk over (default: all local devices;
+            an int n: the first n).
+        scheduler: a Dask distributed scheduler address (``tcp://HOST:PORT``) or
+            ``distributed.Client``: run the chunks on its workers (README,
+            "Running on a cluster"); same files and results as a local run.
 
     Raises:
         jaxguide.validation.InputError: an invalid study (naming the key).
@@ -40,7 +44,7 @@ def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
     st = studies.load_study(study, samples=samples)
     plan = studies.expand(st)
     return sweep.run_plan(plan, out=out, chunk=chunk, resume=resume, progress=progress,
-                          devices=devices)
+                          devices=devices, scheduler=scheduler)
 
 
 def _grid_columns(df: pd.DataFrame) -> list[str]:
@@ -56,17 +60,19 @@ def grid_view(df: pd.DataFrame) -> pd.DataFrame:
     Columns: ``cell``, the grid values (named without the ``grid.`` prefix),
     ``n``, ``violations``, ``violation_rate``, ``violation_rate_ucb95``
     (exact one-sided 95 % Clopper–Pearson upper bound), ``nonfinite``,
-    ``worst_margin_min`` (over finite engagements), ``eps_ss_median``,
-    ``eps_ss_p95``, ``effort_mean``, ``ss_bound_holds_rate``,
-    ``ss_bound_corrected_holds_rate``.
+    ``worst_margin_min`` (over finite engagements; −inf when the cell has a
+    non-finite one, which is a failure whose margin is unknown),
+    ``eps_ss_median``, ``eps_ss_p95``, ``effort_mean`` (finite engagements),
+    ``ss_bound_holds_rate``, ``ss_bound_corrected_holds_rate``.
     """
-    from scipy.stats import beta
+    from .stats import upper_bound
 
     gcols = _grid_columns(df)
     status = df["status"].astype(str)
     work = df.assign(_viol=(status == "violated"), _nonf=(status == "nonfinite"),
                      _margin=df["margin_min"].where(status != "nonfinite"),
-                     _eps=df["eps_ss"].where(status != "nonfinite"))
+                     _eps=df["eps_ss"].where(status != "nonfinite"),
+                     _effort=df["effort"].where(status != "nonfinite"))
     g = work.groupby("cell", sort=True)
     out = pd.DataFrame({"cell": np.asarray(list(g.groups.keys()), dtype=np.int64)})
     if gcols:
@@ -78,12 +84,12 @@ def grid_view(df: pd.DataFrame) -> pd.DataFrame:
     out["n"] = n
     out["violations"] = k
     out["violation_rate"] = k / n
-    out["violation_rate_ucb95"] = np.where(k >= n, 1.0, beta.ppf(0.95, k + 1, np.maximum(n - k, 1)))
+    out["violation_rate_ucb95"] = upper_bound(k, n, 0.95)
     out["nonfinite"] = g["_nonf"].sum().to_numpy().astype(np.int64)
-    out["worst_margin_min"] = g["_margin"].min().to_numpy()
+    out["worst_margin_min"] = np.where(out["nonfinite"] > 0, -np.inf, g["_margin"].min().to_numpy())
     out["eps_ss_median"] = g["_eps"].median().to_numpy()
     out["eps_ss_p95"] = g["_eps"].quantile(0.95).to_numpy()
-    out["effort_mean"] = g["effort"].mean().to_numpy()
+    out["effort_mean"] = g["_effort"].mean().to_numpy()
     out["ss_bound_holds_rate"] = g["ss_bound_holds"].mean().to_numpy()
     out["ss_bound_corrected_holds_rate"] = g["ss_bound_corrected_holds"].mean().to_numpy()
     return out

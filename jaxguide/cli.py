@@ -13,7 +13,7 @@ import sys
 import warnings
 
 COMMAND_MODULES = ("jaxguide.cmd_simulate", "jaxguide.cmd_sweep", "jaxguide.cmd_report",
-                   "jaxguide.cmd_bench")
+                   "jaxguide.cmd_bench", "jaxguide.cmd_falsify")
 
 
 def _enable_x64_early(argv) -> None:
@@ -28,13 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxguide", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 

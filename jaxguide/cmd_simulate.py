@@ -32,13 +32,16 @@ from pathlib import Path
 
 from . import validation
 from .metrics import METRIC_NAMES
-from .plants import PLANTS
+from .plants import PLANTS as PAPER_PLANTS
+from .plants_hifi import HIFI_PLANTS
 from .scenarios import PAPER_TF, SCENARIOS
 from .validation import InputError
 
 LAWS = ("corrected", "as_printed")
 INTEGRATORS = ("rk4", "euler")
-PLANT_LABEL = {"kinematic": "P-Kinematic", "uncertain": "P-Uncertain"}
+PLANTS = PAPER_PLANTS + HIFI_PLANTS
+PLANT_LABEL = {"kinematic": "P-Kinematic", "uncertain": "P-Uncertain", "lagged": "P-Lagged",
+               "quadrotor": "P-SITL-like quadrotor"}
 FILES = ("metrics.json", "trajectory.parquet", "trajectory_3d.png", "errors.png", "controls.png")
 SUMMARY_METRICS = METRIC_NAMES
 
@@ -99,14 +102,16 @@ def guidance_steps(guidance_dt: float | None, dt: float) -> int:
 
 # ---------------------------------------------------------------- building and running
 
-def make_config(dt: float, tf: float, law: str = "corrected", integrator: str = "rk4"):
+def make_config(dt: float, tf: float, law: str = "corrected", integrator: str = "rk4",
+                plant: str = "kinematic"):
     """The SimConfig of a CLI run, with the trajectory stride of :func:`trajectory.default_stride`."""
     import dataclasses
 
     from .params import SimConfig
     from .trajectory import default_stride
 
-    config = SimConfig.from_duration(tf, dt, integrator=integrator, law=law)
+    config = SimConfig.from_duration(tf, dt, integrator=integrator, law=law,
+                                     plant=plant if plant in HIFI_PLANTS else "kinematic")
     return dataclasses.replace(config, save_stride=default_stride(config))
 
 
@@ -116,7 +121,8 @@ def make_params(scenario: str, plant: str, phi: float = 0.0, amax: float = math.
     from .params import Gains, Limits
     from .scenarios import paper_scenario
 
-    return paper_scenario(scenario, plant, gains=Gains.make(phi=phi),
+    return paper_scenario(scenario, plant if plant in PAPER_PLANTS else "kinematic",
+                          gains=Gains.make(phi=phi),
                           limits=Limits.make(a_lat_max=amax),
                           guidance_period_steps=guidance_period_steps)
 
@@ -206,10 +212,15 @@ def cmd_simulate(args) -> int:
     plant = check_choice("--plant", args.plant, PLANTS)
     law = check_choice("--law", args.law, LAWS)
     integrator = check_choice("--integrator", args.integrator, INTEGRATORS)
+    quad = plant == "quadrotor"   # P-SITL-like defaults: 20 Hz, phi = 0.5, g tan(tilt_max)
+    from . import plants_hifi
+    if args.phi is None:
+        args.phi = plants_hifi.SITL_PHI if quad else 0.0
     check_phi(args.phi)
-    amax = check_amax(args.amax)
-    steps = guidance_steps(args.guidance_dt, args.dt)
-    config = make_config(args.dt, args.tf, law, integrator)
+    amax = check_amax(plants_hifi.sitl_a_lat_max() if (quad and args.amax is None) else args.amax)
+    gdt = plants_hifi.SITL_GUIDANCE_DT if (quad and args.guidance_dt is None) else args.guidance_dt
+    steps = guidance_steps(gdt, args.dt)
+    config = make_config(args.dt, args.tf, law, integrator, plant)
     params = make_params(scenario, plant, args.phi, amax, steps)
     validation.validate(params, config, warn=False)  # fail before creating any file
     out = _out_dir(args.out)
@@ -241,7 +252,7 @@ def cmd_reproduce(args) -> int:
     for law in laws:
         config = make_config(args.dt, args.tf, law, integrator)  # one config → one compile
         for scenario in SCENARIOS:
-            for plant in PLANTS:
+            for plant in PAPER_PLANTS:
                 params = make_params(scenario, plant)
                 case_dir = _out_dir(out / law / f"{scenario}_{plant}")
                 info = dict(scenario=scenario, plant=plant, phi=0.0, amax=math.inf,
@@ -249,6 +260,19 @@ def cmd_reproduce(args) -> int:
                 rec = run_case(params, config, case_dir, info, case_title(scenario, plant, law))
                 print(summary_line(rec, float(params.bounds.a), float(params.bounds.b)))
                 rows.append(rec)
+    if getattr(args, "sitl", False):   # the P-SITL-like quadrotor cases (corrected law)
+        from . import plants_hifi
+        config = make_config(args.dt, args.tf, "corrected", integrator, "quadrotor")
+        steps = max(1, int(round(plants_hifi.SITL_GUIDANCE_DT / args.dt)))
+        for scenario in SCENARIOS:
+            params = plants_hifi.sitl_scenario(scenario, dt=args.dt)
+            case_dir = _out_dir(out / "corrected" / f"{scenario}_quadrotor")
+            info = dict(scenario=scenario, plant="quadrotor", phi=plants_hifi.SITL_PHI,
+                        amax=float(params.limits.a_lat_max), guidance_dt=steps * args.dt,
+                        guidance_period_steps=steps)
+            rec = run_case(params, config, case_dir, info, case_title(scenario, "quadrotor", "corrected"))
+            print(summary_line(rec, float(params.bounds.a), float(params.bounds.b)))
+            rows.append(rec)
     columns = ["law", "scenario", "plant", *SUMMARY_METRICS, "wall_s"]
     pd.DataFrame(rows)[columns].to_csv(out / "summary.csv", index=False)
     cfg = make_config(args.dt, args.tf, laws[0], integrator)
@@ -262,6 +286,9 @@ def cmd_reproduce(args) -> int:
         "eps in m, v_err in m/s, accelerations in m/s^2, effort = ∫J dt, "
         "eps_ss = mean |eps| over the last 20 % of the run; — = undefined (NaN); "
         "wall_s includes compilation for the first run of each law.",
+        *(["quadrotor rows (--sitl): P-SITL-like, jaxguide.plants_hifi quadrotor plant, guidance "
+           "at 20 Hz (ZOH), phi = 0.5 m/s, a_lat_max = g tan(45 deg) = 9.8 m/s^2."]
+          if getattr(args, "sitl", False) else []),
         "",
     ]
     with open(out / "summary.md", "w") as fh:
@@ -287,12 +314,15 @@ def register(subparsers) -> None:
                     "and trajectory_3d.png, errors.png, controls.png into --out.")
     p.add_argument("--scenario", required=True, metavar="{ST,CVT,MT}",
                    help="stationary, constant-velocity or maneuvering target")
-    p.add_argument("--plant", default="kinematic", metavar="{kinematic,uncertain}",
-                   help="P-Kinematic, or P-Uncertain with d(t) = sin(t) m/s^2 (default kinematic)")
+    p.add_argument("--plant", default="kinematic", metavar="{kinematic,uncertain,lagged,quadrotor}",
+                   help="P-Kinematic, P-Uncertain (d(t) = sin(t) m/s^2), lagged (first-order "
+                        "autopilot lag, tau = 0.1 s) or quadrotor (P-SITL-like: thrust + attitude, "
+                        "defaults to 20 Hz guidance, phi = 0.5, amax = 9.8) (default kinematic)")
     p.add_argument("--law", default="corrected", metavar="{corrected,as_printed}",
                    help="barrier term of eq. (ctrl): corrected (ERRATA item 1, default) or as printed")
-    p.add_argument("--phi", type=float, default=0.0, metavar="W",
-                   help="boundary-layer width of sat(z/phi), m/s; 0 = exact sign (default)")
+    p.add_argument("--phi", type=float, default=None, metavar="W",
+                   help="boundary-layer width of sat(z/phi), m/s; 0 = exact sign (default; "
+                        "0.5 for the quadrotor)")
     p.add_argument("--amax", type=float, default=None, metavar="A",
                    help="lateral-acceleration limit ||(a^gamma, a^chi)||, m/s^2 (default none)")
     p.add_argument("--guidance-dt", type=float, default=None, metavar="H",
@@ -306,5 +336,8 @@ def register(subparsers) -> None:
                     "and write OUT/summary.md and OUT/summary.csv.")
     p.add_argument("--law", default="both", metavar="{corrected,as_printed,both}",
                    help="law variant(s) to run (default both)")
+    p.add_argument("--sitl", action="store_true",
+                   help="also run ST, CVT, MT on the P-SITL-like quadrotor plant (20 Hz guidance, "
+                        "corrected law) into OUT/corrected/<scenario>_quadrotor/")
     _common(p)
     p.set_defaults(func=cmd_reproduce)

@@ -1,12 +1,16 @@
 """``jaxguide sweep`` and ``jaxguide rerun``: Monte Carlo studies from the command line.
 
 sweep STUDY.toml --out DIR [--chunk N] [--resume] [--samples N] [--devices N] [--x64]
+      [--scheduler tcp://HOST:PORT]
     Validate the whole study, expand it into its engagement table and run it
     in fixed-shape chunks (one compile), writing DIR/chunks/*.parquet as it
     goes and DIR/results.parquet, DIR/meta.json, DIR/study.toml.  A progress
     line on stderr between chunks; a summary on stdout at the end.
     ``--resume`` continues an interrupted run (even after kill -9),
-    computing only the missing chunks.
+    computing only the missing chunks.  Chunks are split over every local
+    device (``--devices N``: the first N; on a CPU, one host device per core
+    by default); ``--scheduler`` spreads them over a Dask distributed cluster
+    instead (one task per missing chunk, same files, same resume).
 
 rerun DIR --id N --out DIR2
     Re-simulate one engagement with its full trajectory: DIR2/trajectory.parquet,
@@ -79,7 +83,8 @@ def cmd_sweep(args) -> int:
           f"engagements, {plan.config.n_steps} steps of {plan.config.dt:g} s", file=sys.stderr)
     t0 = time.perf_counter()
     df = sweep.run_plan(plan, out=args.out, chunk=args.chunk, resume=args.resume,
-                        progress=_ProgressLine())
+                        progress=_ProgressLine(), devices=args.devices,
+                        scheduler=getattr(args, "scheduler", None))
     wall = time.perf_counter() - t0
     run = df.attrs.get("run", {})
     print(sweep.format_summary(sweep.summarize(df)))
@@ -129,7 +134,11 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--samples", type=int, default=None, help="override samples per grid cell")
     p.add_argument("--devices", type=int, default=None,
-                   help="CPU host devices to split chunks over (default: one per core)")
+                   help="devices to split chunks over (default: all local devices; on a CPU "
+                        "one host device per core)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run the chunks on this Dask distributed scheduler's workers "
+                        "(pip install 'jaxguide[dask]')")
     p.add_argument("--x64", action="store_true", help="float64 (set before JAX starts)")
     p.set_defaults(func=_checked(cmd_sweep))
 

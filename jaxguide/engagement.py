@@ -119,3 +119,19 @@ def derivatives(t, s: EngagementState, act_P: Actuation, act_T: Actuation,
     a_P = actuate(act_P, s.v_P)
     a_T = actuate(act_T, s.v_T) + targets.inertial_acceleration(t, params.target)
     return EngagementState(s.v_P, a_P, s.v_T, a_T)
+
+
+def project_speed(s_next: EngagementState, s: EngagementState, act_P: Actuation, dt) -> EngagementState:
+    """Restore the pursuer's exact speed after a step (an invariant-preserving projection).
+
+    Under a held actuation the lateral part is normal to the velocity, so the
+    speed obeys V̇ = a^r exactly and V(t + dt) = V(t) + dt·a^r.  RK4 keeps this
+    only while the turn per step is small; the law's first command (~2400 m/s²
+    at 5 m/s in the paper's cases, a 4.8 rad turn in one 0.01 s step) broke it
+    by +6.5 m/s, a transient that then took 5 s to decay.  The direction from
+    RK4 is kept; only its length is reset.  A non-finite state stays non-finite.
+    """
+    V_exact = jnp.maximum(norm(s.v_P) + dt * act_P.radial, 0.0)
+    V_num = norm(s_next.v_P)
+    return s_next._replace(v_P=s_next.v_P * (V_exact / jnp.where(V_num > 0, V_num, 1.0)))
+

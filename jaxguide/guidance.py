@@ -148,7 +148,10 @@ def allocate(U, sgcx, sx, gains: Gains, D_min):
 def limit_lateral(a_gamma, a_chi, a_lat_max):
     """Scale (a^γ, a^χ) to norm ≤ a_lat_max, keeping its direction (and U's sign)."""
     n = jnp.sqrt(a_gamma * a_gamma + a_chi * a_chi)
-    s = jnp.minimum(1.0, a_lat_max / jnp.where(n > 0, n, 1.0))
+    # = minimum(1, a_lat_max / n) bit for bit (n > L iff L/n < 1 up to rounding to 1),
+    # written with a double where so reverse mode gets 0, not 0·inf = NaN, for L = inf.
+    over = n > a_lat_max
+    s = jnp.where(over, a_lat_max / jnp.where(over, n, 1.0), 1.0)
     return a_gamma * s, a_chi * s
 
 

@@ -27,7 +27,8 @@ import jax
 import jax.numpy as jnp
 
 from . import metrics
-from .engagement import EngagementState, derivatives, geometry, initial_state, step_actuations
+from .engagement import (EngagementState, derivatives, geometry, initial_state, project_speed,
+                         step_actuations)
 from .frames import norm
 from .guidance import Command, guidance
 from .params import EngagementParams, SimConfig
@@ -103,6 +104,13 @@ def segment_index(k, dt, hold):
     return jnp.floor((k.astype(jnp.result_type(float)) + 0.5) * dt / hold).astype(jnp.int32)
 
 
+def profile_draw(profile, k, n_steps: int, K: int):
+    """Row ``seg = floor((k + ½) K / n_steps)`` (clipped to [0, K−1]) of a ``(K, 3, *batch)``
+    profile: K equal segments of the run, integer arithmetic (exact on the step grid)."""
+    seg = jnp.clip(((2 * k + 1) * K) // (2 * n_steps), 0, K - 1)
+    return jax.lax.dynamic_index_in_dim(profile, seg, axis=0, keepdims=False)
+
+
 def _record(t, s: EngagementState, cmd: Command):
     return dict(t=t + jnp.zeros_like(cmd.a_r), p_P=s.p_P, v_P=s.v_P, p_T=s.p_T, v_T=s.v_T, a_r=cmd.a_r,
                 a_gamma=cmd.a_gamma, a_chi=cmd.a_chi, U=cmd.U, z=cmd.z, J=cmd.J, D=cmd.D)
@@ -125,52 +133,88 @@ def simulate(key, params: EngagementParams, config: SimConfig):
     return _simulate(k0, k1, params, config)
 
 
+def initial_carry(params: EngagementParams, config: SimConfig):
+    """State, first command and metric accumulator at t = 0 (shared by every plant's step)."""
+    s0 = initial_state(params)
+    g0 = geometry(s0)
+    cmd0 = guidance(g0.inputs, params.gains, params.bounds, params.limits, config.law)
+    acc0 = metrics.init(g0.inputs.r, params.bounds, g0.inputs.V_P - params.bounds.V_d)
+    return s0, cmd0, acc0
+
+
+def input_draws(k, k0, k1, params: EngagementParams, config: SimConfig):
+    """Unit draws (u_T, u_D) of step k for the target maneuver and the disturbance.
+
+    Random piecewise-constant segments when ``random_inputs``, zeros otherwise;
+    a falsification profile (``target_profile_points``) replaces u_T.
+    """
+    zeros3 = jnp.zeros((3,) + jnp.shape(params.bounds.r_d), jnp.result_type(float))
+    u_T = u_D = zeros3
+    if config.random_inputs:
+        u_T = uniform_draw(stream_key(k0, k1, 0), segment_index(k, config.dt, params.target.body_hold))
+        u_D = uniform_draw(stream_key(k0, k1, 1),
+                           segment_index(k, config.dt, params.disturbance.rand_hold))
+    if config.target_profile_points:
+        u_T = profile_draw(params.target.profile, k, config.n_steps, config.target_profile_points)
+    return u_T, u_D
+
+
+def hold_command(k, g, held: Command, params: EngagementParams, config: SimConfig,
+                 inputs=None) -> Command:
+    """The law's command, refreshed every ``guidance_period_steps`` steps, else held.
+
+    ``inputs`` are the measurements the law sees (default: the truth ``g.inputs``).
+    """
+    new = guidance(g.inputs if inputs is None else inputs, params.gains, params.bounds,
+                   params.limits, config.law)
+    update = (k % params.guidance_period_steps) == 0
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(update, a, b), new, held)
+
+
+def close_step(k, s, s_next, held: Command, acc, params: EngagementParams, config: SimConfig):
+    """Mask padding steps of a decimated scan and fold the new sample into the metrics."""
+    dt, n_steps = config.dt, config.n_steps
+    stride = config.save_stride or n_steps
+    active = True
+    if -(-n_steps // stride) * stride != n_steps:    # static: only then can a step be inactive
+        active = k < n_steps
+        s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), s_next, s)
+    ss_start = int(round((1.0 - config.ss_fraction) * n_steps))
+    r = norm(s_next.p_T - s_next.p_P)
+    v_err = norm(s_next.v_P) - params.bounds.V_d
+    acc = metrics.update(acc, k * dt + dt, r, v_err, held, params.bounds, dt,
+                         (k + 1) > ss_start, active)
+    return s_next, acc
+
+
 def make_step(k0, k1, params: EngagementParams, config: SimConfig):
     """Initial scan carry and the one-step function ``step(carry, k) -> (carry, None)``.
 
     Parameters of any batch shape (3-vectors ``(3, *batch)``).  Exposed so the
     cost of exactly one step can be compiled and inspected
-    (:func:`jaxguide.bench.step_cost`).
+    (:func:`jaxguide.bench.step_cost`).  The lagged and quadrotor plants and
+    the sensor models have their own step (:mod:`jaxguide.plants_hifi`), built
+    from the same pieces.
     """
-    dt, n_steps = config.dt, config.n_steps
+    from . import plants_hifi
+    if plants_hifi.needs_hifi(config):  # lagged/quadrotor plants, sensors: carry (s, held, acc, ext)
+        return plants_hifi.make_step(k0, k1, params, config)
+    dt = config.dt
     step_fn = INTEGRATORS[config.integrator]
-    gains, bounds, limits = params.gains, params.bounds, params.limits
-    ss_start = int(round((1.0 - config.ss_fraction) * n_steps))
-    zeros3 = jnp.zeros((3,) + jnp.shape(bounds.r_d), jnp.result_type(float))
-
-    s0 = initial_state(params)
-    g0 = geometry(s0)
-    cmd0 = guidance(g0.inputs, gains, bounds, limits, config.law)
-    acc0 = metrics.init(g0.inputs.r, bounds, g0.inputs.V_P - bounds.V_d)
-    if config.random_inputs:
-        skey_T, skey_D = stream_key(k0, k1, 0), stream_key(k0, k1, 1)
-
-    stride = config.save_stride or n_steps
-    padded = -(-n_steps // stride) * stride != n_steps   # static: only then can a step be inactive
 
     def step(carry, k):
         s, held, acc = carry
         t = k * dt
         g = geometry(s)
-        new = guidance(g.inputs, gains, bounds, limits, config.law)
-        update = (k % params.guidance_period_steps) == 0
-        held = jax.tree_util.tree_map(lambda a, b: jnp.where(update, a, b), new, held)
-        if config.random_inputs:
-            u_T = uniform_draw(skey_T, segment_index(k, dt, params.target.body_hold))
-            u_D = uniform_draw(skey_D, segment_index(k, dt, params.disturbance.rand_hold))
-        else:
-            u_T = u_D = zeros3
+        held = hold_command(k, g, held, params, config)
+        u_T, u_D = input_draws(k, k0, k1, params, config)
         act_P, act_T = step_actuations(t + 0.5 * dt, s, g, held.body, params, u_T, u_D)
         s_next = step_fn(lambda tt, ss: derivatives(tt, ss, act_P, act_T, params), t, s, dt)
-        active = (k < n_steps) if padded else True
-        if padded:
-            s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), s_next, s)
-        r = norm(s_next.p_T - s_next.p_P)
-        v_err = norm(s_next.v_P) - bounds.V_d
-        acc = metrics.update(acc, t + dt, r, v_err, held, bounds, dt, (k + 1) > ss_start, active)
+        s_next = project_speed(s_next, s, act_P, dt)
+        s_next, acc = close_step(k, s, s_next, held, acc, params, config)
         return (s_next, held, acc), None
 
-    return (s0, cmd0, acc0), step
+    return initial_carry(params, config), step
 
 
 def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
@@ -182,11 +226,12 @@ def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
 
     def block(carry, j):
         carry, _ = jax.lax.scan(step, carry, j * stride + jnp.arange(stride, dtype=jnp.int32))
-        s, held, _ = carry
+        s, held = carry[0], carry[1]
         t_end = jnp.minimum((j + 1) * stride, n_steps) * dt
         return carry, (_record(t_end, s, held) if config.save_stride else None)
 
-    (_, _, acc), recs = jax.lax.scan(block, carry0, jnp.arange(n_outer, dtype=jnp.int32))
+    carry, recs = jax.lax.scan(block, carry0, jnp.arange(n_outer, dtype=jnp.int32))
+    acc = carry[2]
     traj = None
     if config.save_stride:
         first = _record(jnp.zeros_like(params.bounds.r_d), carry0[0], carry0[1])

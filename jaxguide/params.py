@@ -153,14 +153,19 @@ class TargetSpec:
     body_amax: jax.Array
     body_bias: jax.Array
     body_hold: jax.Array
+    # Optional deterministic maneuver (worst-case search, jaxguide.falsify): unit
+    # draws of shape (K, 3) replacing the random draw when
+    # SimConfig.target_profile_points = K > 0 (None: no leaf, the default).
+    profile: jax.Array | None = None
 
     @classmethod
     def make(cls, V_T0=0.0, gamma_T0=0.0, chi_T0=0.0, v_offset=0.0, sin_amp=0.0,
              sin_omega=0.0, sin_phase=0.0, body_amax=0.0, body_bias=0.0,
-             body_hold=1.0) -> "TargetSpec":
+             body_hold=1.0, profile=None) -> "TargetSpec":
         return cls(_leaf(V_T0), _leaf(gamma_T0), _leaf(chi_T0), _vec3(v_offset),
                    _vec3(sin_amp), _vec3(sin_omega), _vec3(sin_phase),
-                   _vec3(body_amax), _vec3(body_bias), _leaf(body_hold))
+                   _vec3(body_amax), _vec3(body_bias), _leaf(body_hold),
+                   None if profile is None else _leaf(profile))
 
 
 @jax.tree_util.register_dataclass
@@ -187,6 +192,70 @@ class DisturbanceSpec:
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
+class PlantSpec:
+    """Parameters of the higher-fidelity pursuer plants and sensors (:mod:`jaxguide.plants_hifi`).
+
+    Used only when ``SimConfig.plant`` is ``"lagged"`` / ``"quadrotor"`` or
+    ``SimConfig.sensors == "filtered"`` or ``SimConfig.delay_max > 0``; the
+    kinematic plant ignores them.  Field ``EngagementParams.plant_spec``.  Defaults: a typical 1.5 kg quadrotor (table
+    and sources in :mod:`jaxguide.plants_hifi`).
+
+    Lagged plant (body-frame (r, γ, χ) channels): ``tau`` first-order time
+    constant, s (0 = none); ``tau2`` optional second cascaded pole, s (0 =
+    first order); ``acc_max`` per-channel limit, m/s² (inf = none);
+    ``rate_max`` per-channel rate limit, m/s³ (inf = none).
+
+    Quadrotor: ``mass`` kg; ``thrust_weight`` max thrust / weight; ``tilt_max``
+    rad; ``att_wn`` rad/s and ``att_zeta`` of the inner attitude loop;
+    ``drag`` linear drag coefficient, kg/s; ``drag_ff`` 0..1, the fraction of
+    the drag the velocity controller feeds forward (from ground velocity);
+    ``g`` m/s²; wind ``wind`` (xyz, m/s) + ``gust_amp ⊙ sin(gust_omega t)``
+    + bounded piecewise-constant ``gust_rand`` ⊙ u redrawn every ``gust_hold`` s.
+
+    Sensors: ``noise_r`` m, ``noise_ang`` rad (bounded uniform, per guidance
+    sample); ``ab_alpha``, ``ab_beta`` gains of the alpha-beta filter;
+    ``delay`` measurement delay in guidance periods (int, ≤ ``SimConfig.delay_max``).
+    """
+
+    tau: jax.Array
+    tau2: jax.Array
+    acc_max: jax.Array
+    rate_max: jax.Array
+    mass: jax.Array
+    thrust_weight: jax.Array
+    tilt_max: jax.Array
+    att_wn: jax.Array
+    att_zeta: jax.Array
+    drag: jax.Array
+    drag_ff: jax.Array
+    g: jax.Array
+    wind: jax.Array
+    gust_amp: jax.Array
+    gust_omega: jax.Array
+    gust_rand: jax.Array
+    gust_hold: jax.Array
+    noise_r: jax.Array
+    noise_ang: jax.Array
+    ab_alpha: jax.Array
+    ab_beta: jax.Array
+    delay: jax.Array
+
+    @classmethod
+    def make(cls, tau=0.1, tau2=0.0, acc_max=np.inf, rate_max=np.inf, mass=1.5,
+             thrust_weight=2.0, tilt_max=np.deg2rad(45.0), att_wn=20.0, att_zeta=0.8,
+             drag=0.25, drag_ff=1.0, g=9.81, wind=0.0, gust_amp=0.0, gust_omega=1.0,
+             gust_rand=0.0, gust_hold=1.0, noise_r=0.0, noise_ang=0.0, ab_alpha=0.5,
+             ab_beta=0.2, delay=0) -> "PlantSpec":
+        return cls(_leaf(tau), _leaf(tau2), _vec3(acc_max), _vec3(rate_max), _leaf(mass),
+                   _leaf(thrust_weight), _leaf(tilt_max), _leaf(att_wn), _leaf(att_zeta),
+                   _leaf(drag), _leaf(drag_ff), _leaf(g), _vec3(wind), _vec3(gust_amp),
+                   _vec3(gust_omega), _vec3(gust_rand), _leaf(gust_hold), _leaf(noise_r),
+                   _leaf(noise_ang), _leaf(ab_alpha), _leaf(ab_beta),
+                   jnp.asarray(delay, dtype=jnp.int32))
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
 class EngagementParams:
     """Everything one engagement needs that may vary across a sweep.
 
@@ -202,14 +271,16 @@ class EngagementParams:
     target: TargetSpec
     disturbance: DisturbanceSpec
     guidance_period_steps: jax.Array
+    plant_spec: PlantSpec = field(default_factory=lambda: PlantSpec.make())
 
     @classmethod
     def make(cls, gains=None, bounds=None, limits=None, init=None, target=None,
-             disturbance=None, guidance_period_steps=1) -> "EngagementParams":
+             disturbance=None, guidance_period_steps=1, plant_spec=None) -> "EngagementParams":
         return cls(gains or Gains.make(), bounds or Bounds.make(), limits or Limits.make(),
                    init or InitialCondition.make(), target or TargetSpec.make(),
                    disturbance or DisturbanceSpec.make(),
-                   jnp.asarray(guidance_period_steps, dtype=jnp.int32))
+                   jnp.asarray(guidance_period_steps, dtype=jnp.int32),
+                   plant_spec or PlantSpec.make())
 
     def replace(self, **changes) -> "EngagementParams":
         # A bare Python int would become a weakly typed leaf and recompile.
@@ -221,6 +292,8 @@ class EngagementParams:
 
 LawVariant = Literal["corrected", "as_printed"]
 Integrator = Literal["rk4", "euler"]
+PlantFamily = Literal["kinematic", "lagged", "quadrotor"]
+SensorModel = Literal["truth", "filtered"]
 
 
 @dataclass(frozen=True)
@@ -238,6 +311,10 @@ class SimConfig:
         random_inputs: evaluate the random piecewise-constant target and
             disturbance terms (off: they are skipped at no cost).
         ss_fraction: trailing fraction of the run averaged into ``eps_ss``.
+        target_profile_points: K > 0 replaces the target's random draw by
+            ``TargetSpec.profile[seg]`` (K equal segments of the run,
+            ``seg = floor(K t / tf)``), a deterministic maneuver the
+            worst-case search differentiates (:mod:`jaxguide.falsify`).
     """
 
     dt: float = 0.01
@@ -247,6 +324,10 @@ class SimConfig:
     save_stride: int | None = None
     random_inputs: bool = False
     ss_fraction: float = field(default=0.2)
+    plant: PlantFamily = "kinematic"
+    sensors: SensorModel = "truth"
+    delay_max: int = 0
+    target_profile_points: int = 0
 
     @property
     def tf(self) -> float:

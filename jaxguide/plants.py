@@ -11,11 +11,15 @@
 Both are :class:`~jaxguide.params.DisturbanceSpec` values (``uncertain`` is
 :func:`uncertain_disturbance`), so a sweep over disturbance amplitude never
 recompiles.
+
+Higher-fidelity plants (``SimConfig.plant = "lagged" | "quadrotor"``: autopilot
+lag, a PX4-style quadrotor with thrust/tilt limits, drag and wind), sensor
+noise, alpha-beta rate estimation and measurement delay live in
+:mod:`jaxguide.plants_hifi`, with their table of default physical parameters.
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 
 from . import fastmath
 from .params import DisturbanceSpec

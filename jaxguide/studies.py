@@ -95,8 +95,9 @@ import pandas as pd
 
 from . import scenarios, validation
 from .params import (Bounds, DisturbanceSpec, EngagementParams, Gains, InitialCondition, Limits,
-                     SimConfig, TargetSpec)
+                     PlantSpec, SimConfig, TargetSpec)
 from .plants import PLANTS, disturbance_for
+from .plants_hifi import HIFI_PLANTS
 from .validation import InputError
 
 XYZ = ("x", "y", "z")
@@ -154,7 +155,24 @@ PARAMS: tuple[ParamDef, ...] = (
     _p("disturbance.rand_amp", "nonneg", comps=RGC, unit="m/s^2"),
     _p("disturbance.rand_amp_scale", "nonneg"),
     _p("disturbance.rand_hold", "pos", unit="s"),
+    # higher-fidelity plants (params.PlantSpec; used with base.plant = "lagged" | "quadrotor")
+    _p("tau", "nonneg", unit="s"), _p("tau2", "nonneg", unit="s"),
+    _p("acc_max", "pos_inf", comps=RGC, unit="m/s^2"),
+    _p("rate_max", "pos_inf", comps=RGC, unit="m/s^3"),
+    _p("mass", "pos", unit="kg"), _p("thrust_weight", "pos"), _p("tilt_max", "pos", unit="rad"),
+    _p("att_wn", "pos_inf", unit="rad/s"), _p("att_zeta", "pos"), _p("drag", "nonneg", unit="kg/s"),
+    _p("drag_ff", "nonneg"), _p("wind", comps=XYZ, unit="m/s"),
+    _p("gust_amp", comps=XYZ, unit="m/s"), _p("gust_omega", comps=XYZ, unit="rad/s"),
+    _p("gust_rand", "nonneg", comps=XYZ, unit="m/s"), _p("gust_hold", "pos", unit="s"),
 )
+PLANT_SPEC_FIELDS = ("tau", "tau2", "acc_max", "rate_max", "mass", "thrust_weight", "tilt_max",
+                     "att_wn", "att_zeta", "drag", "drag_ff", "wind", "gust_amp", "gust_omega",
+                     "gust_rand", "gust_hold")
+STUDY_PLANTS = PLANTS + HIFI_PLANTS
+
+
+def _plant_disturbance(plant: str) -> DisturbanceSpec:
+    return disturbance_for(plant if plant in PLANTS else "kinematic")
 PARAM_BY_NAME = {p.name: p for p in PARAMS}
 INPUT_COLUMNS: tuple[str, ...] = tuple(c for p in PARAMS for c in p.columns)
 COLUMN_PARAM = {c: p for p in PARAMS for c in p.columns}
@@ -363,7 +381,8 @@ class Study:
     def config(self, random_inputs: bool) -> SimConfig:
         return SimConfig.from_duration(self.tf, self.dt, integrator=self.integrator, law=self.law,
                                        random_inputs=bool(random_inputs),
-                                       ss_fraction=self.ss_fraction)
+                                       ss_fraction=self.ss_fraction,
+                                       plant=self.plant if self.plant in HIFI_PLANTS else "kinematic")
 
 
 def _json_float(v):
@@ -541,7 +560,7 @@ def parse_study(raw: Mapping, name: str = "study", text: str | None = None) -> S
     if base is None or "scenario" not in base:
         raise InputError("base.scenario: required; allowed: " + ", ".join(scenarios.SCENARIOS))
     scenario = get_str(base, "scenario", None, scenarios.SCENARIOS, "base.")
-    plant = get_str(base, "plant", "kinematic", PLANTS, "base.")
+    plant = get_str(base, "plant", "kinematic", STUDY_PLANTS, "base.")
     target_tbl = dict(raw.get("target", {}))
     family = get_str(target_tbl, "family", "scenario", tuple(TARGET_FAMILIES), "target.")
     target_tbl.pop("family", None)
@@ -698,6 +717,7 @@ def _leaf_columns(params: EngagementParams, guidance_dt: float) -> dict[str, flo
         "disturbance.amp": d.amp, "disturbance.amp_scale": 1.0, "disturbance.omega": d.omega,
         "disturbance.phase": d.phase, "disturbance.rand_amp": d.rand_amp,
         "disturbance.rand_amp_scale": 1.0, "disturbance.rand_hold": d.rand_hold,
+        **{n: getattr(params.plant_spec, n) for n in PLANT_SPEC_FIELDS},
     }
     out: dict[str, float] = {}
     for p in PARAMS:
@@ -726,9 +746,10 @@ def base_columns(study: Study) -> dict[str, float]:
     # Built in float64 so the table holds the scenario's decimal values whatever
     # the run's precision (the simulator rounds them to its dtype).
     with jax.enable_x64(True):
-        params = scenarios.paper_scenario(study.scenario, plant=study.plant)
+        params = scenarios.paper_scenario(study.scenario, plant=study.plant if study.plant in PLANTS
+                                          else "kinematic")
         params = params.replace(target=_family_target(study, params),
-                                disturbance=disturbance_for(study.plant))
+                                disturbance=_plant_disturbance(study.plant))
         cols = _leaf_columns(params, study.dt)
     for src, v in study.fixed:
         vals = v if isinstance(v, list) else [v] * len(src.columns)
@@ -921,7 +942,20 @@ def params_from_table(table: Mapping, host: bool = False) -> EngagementParams:
         disturbance=DisturbanceSpec(*(e(f"disturbance.{n}") for n in (
             "amp", "omega", "phase", "rand_amp", "rand_hold"))),
         guidance_period_steps=iconv(table["guidance_period_steps"]),
+        plant_spec=_plant_spec_from_table(table, e, conv, iconv),
     )
+
+
+def _plant_spec_from_table(table, e, conv, iconv) -> PlantSpec:
+    """PlantSpec leaves from the table; g, sensors and delay (not in the registry) at defaults."""
+    n = len(np.asarray(table["guidance_period_steps"]))
+    d = PlantSpec.make()
+    const = lambda x: conv(np.broadcast_to(np.asarray(x, dtype=np.float64), (n,) + np.shape(x)))  # noqa: E731
+    vals = {f: e(f) for f in PLANT_SPEC_FIELDS}
+    for f in ("g", "noise_r", "noise_ang", "ab_alpha", "ab_beta"):
+        vals[f] = const(getattr(d, f))
+    vals["delay"] = iconv(np.zeros(n, dtype=np.int64))
+    return PlantSpec(**vals)
 
 
 def row_params(row: Mapping | pd.Series) -> EngagementParams:

@@ -11,7 +11,11 @@ Data flow (DESIGN.md)::
   rounded up to a multiple of the device count, so the study compiles the
   simulator once.  On a CPU with several cores the chunk is split over
   ``jax_num_cpu_devices`` host devices with ``shard_map`` (XLA runs one
-  fused loop on one thread; the CLI asks for one device per core).
+  fused loop on one thread; the CLI asks for one device per core).  By
+  default every local device is used (``devices=n``: the first n).
+* **Cluster.** ``scheduler=`` (``--scheduler tcp://HOST:PORT``) computes the
+  missing chunks as Dask distributed tasks (:mod:`jaxguide.dask_sweep`); the
+  chunk tables come back and are written here as in a local run.
 * **Keys.** Engagement ``id`` simulates with ``fold_in(key(seed), id)``;
   dispersion values are in the table (a function of the study only).  With
   the CPU ISA pinned to AVX (``jaxguide/__init__.py``: no FMA contraction,
@@ -120,6 +124,22 @@ def _compiled_chunk_fn(config: SimConfig, devices: tuple):
     return fn, sharding
 
 
+def resolve_devices(devices=None) -> tuple:
+    """The devices a sweep splits its chunks over: ``None`` = every local device
+    (``jax.local_devices()``), an int ``n`` = the first ``n`` of them, or a sequence."""
+    local = jax.local_devices()
+    if devices is None:
+        return tuple(local)
+    if isinstance(devices, (int, np.integer)):
+        n = int(devices)
+        if not 1 <= n <= len(local):
+            raise InputError(f"--devices: {n} is out of range; allowed: 1 <= devices <= "
+                             f"{len(local)} (the local {local[0].platform} devices; on a CPU, "
+                             "ask for more before JAX starts: jax_num_cpu_devices)")
+        return tuple(local[:n])
+    return tuple(devices)
+
+
 class ChunkRunner:
     """The study's compiled simulator: ``(ids, params) -> metrics`` for one chunk shape.
 
@@ -131,7 +151,7 @@ class ChunkRunner:
     def __init__(self, config: SimConfig, seed: int, devices=None):
         self.config = config
         self.root_key = jax.random.key(seed)
-        self.devices = tuple(devices if devices is not None else jax.local_devices())
+        self.devices = resolve_devices(devices)
         self.fn, self.sharding = _compiled_chunk_fn(config, self.devices)
         self._cache0 = int(self.fn._cache_size())
 
@@ -330,13 +350,32 @@ def _chunk_complete(rd: RunDir, j: int, expected_rows: int) -> bool:
         return False
 
 
+def code_revision() -> str:
+    """The git commit of the jaxguide source ("+dirty" if modified), or "" outside a checkout.
+
+    Results change with the code, not only with the version number; this makes
+    a run directory traceable to the exact source that produced it.
+    """
+    import subprocess
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        rev = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--", "."],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return rev + ("+dirty" if rev and dirty else "")
+
+
 def _base_meta(plan: Plan, chunk: int, runner: ChunkRunner, n_chunks: int) -> dict:
     st, cfg = plan.study, plan.config
     import jaxlib
 
     return {
         "study": st.name, "description": st.description, "fingerprint": st.fingerprint(),
-        "jaxguide_version": __version__, "jax_version": jax.__version__,
+        "jaxguide_version": __version__, "code_revision": code_revision(), "jax_version": jax.__version__,
         "jaxlib_version": getattr(jaxlib, "__version__", ""), "numpy_version": np.__version__,
         "python": platform.python_version(), "device": device_description(runner.devices),
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "x64": _x64(),
@@ -362,7 +401,8 @@ class Progress:
 
 
 def run_plan(plan: Plan, out=None, chunk: int | None = None, resume: bool = False,
-             progress: Callable[[Progress], None] | None = None, devices=None) -> pd.DataFrame:
+             progress: Callable[[Progress], None] | None = None, devices=None,
+             scheduler=None) -> pd.DataFrame:
     """Run an expanded study; returns the results table (one row per engagement, id order).
 
     Args:
@@ -372,7 +412,12 @@ def run_plan(plan: Plan, out=None, chunk: int | None = None, resume: bool = Fals
         resume: continue an interrupted run in ``out``, computing only the
             chunks whose files are missing.
         progress: called after every chunk.
-        devices: devices to split each chunk over (default all local devices).
+        devices: devices to split each chunk over (default all local devices;
+            an int n: the first n).
+        scheduler: a Dask distributed scheduler address (``tcp://HOST:PORT``)
+            or ``distributed.Client``: one task per missing chunk on the
+            cluster's workers (:mod:`jaxguide.dask_sweep`); the chunk tables
+            come back and are written here exactly as in a local run.
     """
     t_start = time.perf_counter()
     cpu_start = time.process_time()
@@ -406,9 +451,14 @@ def run_plan(plan: Plan, out=None, chunk: int | None = None, resume: bool = Fals
     computed = 0
     t_loop = time.perf_counter()
     first_chunk_s, first_n = None, 0
-    for j in todo:
-        t0 = time.perf_counter()
-        df = _compute_chunk(plan, runner, chunk, j)
+    if scheduler is not None:
+        from . import dask_sweep
+
+        chunks = dask_sweep.DaskChunks(scheduler, plan, chunk, todo)
+    else:
+        chunks = ((j, _compute_chunk(plan, runner, chunk, j)) for j in todo)
+    t0 = time.perf_counter()
+    for j, df in chunks:
         if first_chunk_s is None:
             first_chunk_s, first_n = time.perf_counter() - t0, len(df)
         if rd is not None:
@@ -445,6 +495,8 @@ def run_plan(plan: Plan, out=None, chunk: int | None = None, resume: bool = Fals
            # start and end: a shared machine inflates wall time, not CPU time
            "cpu_time_s": time.process_time() - cpu_start, "load_avg_start": load_start,
            "load_avg_end": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
+    if scheduler is not None:
+        inv["executor"] = chunks.description()
     if rd is not None:
         _atomic_parquet(results, rd.results)      # before attrs: pandas would store them
         meta["invocations"] = meta["invocations"] + [inv]

@@ -72,10 +72,19 @@ def max_stable_step(K1, c, integrator: str = "rk4"):
 
 
 def target_speed_bound(params: EngagementParams):
-    """An upper bound on the target speed when it has no body-frame maneuver (else inf)."""
+    """An upper bound on the target speed (inf where none holds).
+
+    Without a body-frame maneuver: |V_T0| + |v_offset| + |sin_amp|.  With a
+    purely lateral one (a_max^r = 0) and no sinusoid the speed is constant,
+    since lateral accelerations are normal to the velocity.  A radial
+    maneuver lets the speed drift without bound.
+    """
     t = params.target
-    v = np.abs(np.asarray(t.V_T0)) + _norm3(t.v_offset) + _norm3(t.sin_amp)
-    return np.where(_norm3(t.body_amax) > 0, np.inf, v)
+    amax = np.asarray(t.body_amax)
+    base = np.abs(np.asarray(t.V_T0)) + _norm3(t.v_offset)
+    v = base + _norm3(t.sin_amp)
+    lateral_only = (amax[..., 0] == 0) & (_norm3(t.sin_amp) == 0)
+    return np.where(_norm3(amax) > 0, np.where(lateral_only, base, np.inf), v)
 
 
 def sliding_residual_bound(delta, K2, phi, h):

@@ -56,6 +56,12 @@ def validate_config(config: SimConfig) -> None:
         raise InputError(f"save_stride: {config.save_stride} is out of range; allowed: >= 1")
     if not 0.0 < config.ss_fraction <= 1.0:
         raise InputError(f"ss_fraction: {config.ss_fraction} is out of range; allowed: (0, 1]")
+    if getattr(config, "plant", "kinematic") not in ("kinematic", "lagged", "quadrotor"):
+        raise InputError(f"plant: unknown {config.plant!r}; allowed: kinematic, lagged, quadrotor")
+    if getattr(config, "sensors", "truth") not in ("truth", "filtered"):
+        raise InputError(f"sensors: unknown {config.sensors!r}; allowed: truth, filtered")
+    if int(getattr(config, "delay_max", 0)) < 0:
+        raise InputError(f"delay_max: {config.delay_max} is out of range; allowed: >= 0")
 
 
 def validate(params: EngagementParams, config: SimConfig, warn: bool = True) -> None:
@@ -78,6 +84,19 @@ def validate(params: EngagementParams, config: SimConfig, warn: bool = True) -> 
     _check("a_lat_max", lim.a_lat_max, lambda v: v > 0, "> 0 m/s^2 or inf", allow_inf=True)
     _check("a_r_max", lim.a_r_max, lambda v: v > 0, "> 0 m/s^2 or inf", allow_inf=True)
     _check("D_min", lim.D_min, lambda v: v > 0, "> 0")
+    ps = getattr(params, "plant_spec", None)
+    if ps is not None and getattr(config, "plant", "kinematic") != "kinematic":
+        _check("tau", ps.tau, lambda v: v >= 0, ">= 0 s")
+        _check("tau2", ps.tau2, lambda v: v >= 0, ">= 0 s")
+        _check("mass", ps.mass, lambda v: v > 0, "> 0 kg")
+        _check("thrust_weight", ps.thrust_weight, lambda v: v > 1, "> 1 (must lift its weight)")
+        _check("tilt_max", ps.tilt_max, lambda v: (v > 0) & (v < np.pi / 2), "(0, pi/2) rad")
+        _check("att_wn", ps.att_wn, lambda v: v > 0, "> 0 rad/s or inf", allow_inf=True)
+    if ps is not None:
+        bad = np.asarray(ps.delay) > int(getattr(config, "delay_max", 0))
+        if np.any(bad):
+            raise InputError(f"delay: exceeds SimConfig.delay_max = {config.delay_max}{_where(bad)}; "
+                             "allowed: 0 <= delay <= delay_max")
     _check("r0", ic.r0, lambda v: v > 0, "> 0 m")
     _check("V_P0", ic.V_P0, lambda v: v > 0, "> 0 m/s")
     for name, val in (("p_P0", ic.p_P0), ("theta0", ic.theta0), ("psi0", ic.psi0),

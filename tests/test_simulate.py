@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import engagement, guidance, integrate, metrics, scenarios, validation
+from jaxguide import engagement, guidance, integrate, metrics, scenarios, theory, validation
 from jaxguide.params import (Bounds, DisturbanceSpec, EngagementParams, Gains, InitialCondition,
                              Limits, SimConfig, TargetSpec)
 
@@ -169,7 +169,13 @@ def test_halving_dt_changes_metrics_little(x64):
                     assert abs(mc[k] - mf[k]) < 2e-3, f"{what} {k}: {mc[k]} vs {mf[k]}"
                 assert abs(mc["v_err_final"] - mf["v_err_final"]) < 2e-3, what
             else:
-                assert abs(mc["margin_min"] - mf["margin_min"]) < 0.25, what
+                # Exact sign: the settled ε is set by the step-rate chatter, which
+                # does not converge with dt; it must stay inside the chatter band
+                # of theory.ss_bound_corrected (Δ = 0, h = dt) for both steps.
+                band = theory.ss_bound_corrected(0.0, 5.0, 15.0, 0.008, 30.0, 0.0, 0.01)
+                assert 0.3 < band < 2.0
+                assert abs(mc["margin_min"] - mf["margin_min"]) < band, what
+                assert mc["eps_ss"] < band and mf["eps_ss"] < band, what
             assert not mc["violated"] and not mf["violated"]
 
 
@@ -292,13 +298,19 @@ def _all_finite_but_t_violation(m):
     return all(np.isfinite(m[k]) for k in metrics.METRIC_NAMES if k != "t_violation")
 
 
-def test_unstable_step_ends_nonfinite_with_finite_metrics():
-    """dt = 0.1 s is far above the fast-mode limit (~0.015 s for RK4): the run blows up."""
-    from jaxguide import theory
+def test_unstable_step_does_not_converge_but_stays_finite():
+    """dt = 0.1 s is far above the fast-mode limit (~0.015 s for RK4): no convergence.
+
+    The reaching dynamics are never resolved, so ε stays near ε(0); the speed
+    projection (engagement.project_speed) keeps the state finite, where plain
+    RK4 used to blow the speed up to Inf.  Divergence to NaN is covered below.
+    """
     assert 0.1 > 5 * theory.max_stable_step(0.008, 15.0, "rk4")
     m, _ = run(scenarios.paper_scenario("ST"), SimConfig.from_duration(20.0, 0.1))
-    assert m["nonfinite"] and _all_finite_but_t_violation(m)
-    assert m["eps_max"] > 1e3          # it really diverged before the state overflowed
+    m_ok, _ = run(scenarios.paper_scenario("ST"), SimConfig.from_duration(20.0, 0.01))
+    assert not m["nonfinite"] and _all_finite_but_t_violation(m)
+    assert m["eps_min"] > 8.5 and m_ok["eps_min"] < 6.0   # eps(0) = 8.97 m
+    assert abs(m["v_err_final"]) < 1e-3
 
 
 @pytest.mark.parametrize("what", ["disturbance", "target"])

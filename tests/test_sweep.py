@@ -110,7 +110,8 @@ def test_run_directory_contents(run_dir):
               "engagement_steps_per_s", "n_engagements", "n_chunks"):
         assert k in meta, k
     assert meta["n_engagements"] == 15 and meta["n_chunks"] == 4 and meta["chunk"] == 4
-    assert meta["status"] == "complete" and meta["compiles"] == 1
+    # at most one compile (0 when an earlier test in this process compiled the same setup)
+    assert meta["status"] == "complete" and meta["compiles"] <= 1
     df = pd.read_parquet(run_dir / "results.parquet")
     assert len(df) == 15 and list(df["id"]) == list(range(15))
     for c in ("status", *METRIC_NAMES, *sweep.SS_COLUMNS, "grid.K2", *studies.INPUT_COLUMNS):
@@ -361,3 +362,52 @@ def test_ss_bound_corrected_regimes():
     assert theory.ss_bound_printed(1.0, a, b, K1, 1.0) == pytest.approx((1.0 / (b * b * K1)) ** (1 / 3))
     out = theory.ss_bound_corrected(np.array([0.1, 0.2, 50.0]), a, b, K1, 30.0, 0.5, 0.01)
     assert out.shape == (3,) and np.isfinite(out[:2]).all() and np.isnan(out[2])
+
+
+# ---------------------------------------------------------------- devices
+
+_TWO_DEVICE_SCRIPT = r"""
+import sys, warnings
+import jaxguide                      # the AVX pin first (already in XLA_FLAGS here)
+import jax
+from jaxguide import api
+assert jax.local_device_count() == 2, jax.devices()
+warnings.simplefilter("ignore")
+study, out2, out1 = sys.argv[1:4]
+two = api.run_study(study, out=out2, chunk=7)              # default: every local device
+one = api.run_study(study, out=out1, chunk=7, devices=1)
+assert two.attrs["run"]["n_devices"] == 2 and one.attrs["run"]["n_devices"] == 1
+assert two.equals(one)
+print("OK")
+"""
+
+
+def test_two_devices_bitwise_equal_one_device(tmp_path):
+    """Chunks sharded over 2 host devices (7 rows padded to 8) give the 1-device bits."""
+    f = tmp_path / "s.toml"
+    f.write_text(studies.dumps_toml(STUDY))
+    env = dict(os.environ)
+    # append to XLA_FLAGS: keep the AVX pin jaxguide put there on import
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    assert "--xla_cpu_max_isa" in env["XLA_FLAGS"] or env.get("JAXGUIDE_NATIVE_ISA") \
+        or not sys.platform.startswith("linux") or os.uname().machine not in ("x86_64", "AMD64")
+    r = subprocess.run([sys.executable, "-c", _TWO_DEVICE_SCRIPT, str(f), str(tmp_path / "d2"),
+                        str(tmp_path / "d1")], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-3000:]
+    d2, d1 = tmp_path / "d2", tmp_path / "d1"
+    assert json.loads((d2 / "meta.json").read_text())["device"]["n_devices"] == 2
+    assert (d2 / "results.parquet").read_bytes() == (d1 / "results.parquet").read_bytes()
+    for j in range(3):
+        name = sweep.CHUNK_NAME.format(j)
+        assert (d2 / "chunks" / name).read_bytes() == (d1 / "chunks" / name).read_bytes()
+    # and the bits of this process (its own device count)
+    frames_identical(pd.read_parquet(d2 / "results.parquet"), sweep.run_plan(make_plan(), chunk=15))
+
+
+def test_devices_option_resolves():
+    import jax
+
+    assert sweep.resolve_devices(None) == tuple(jax.local_devices())
+    assert sweep.resolve_devices(1) == tuple(jax.local_devices()[:1])
+    with pytest.raises(InputError, match="--devices"):
+        sweep.resolve_devices(jax.local_device_count() + 1)

@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from jaxguide import scenarios, validation
-from jaxguide.params import (Bounds, DisturbanceSpec, Gains, InitialCondition, Limits, SimConfig,
-                             TargetSpec)
+from jaxguide.params import (SimConfig)
 from jaxguide.validation import GuaranteeWarning, InputError
 
 CFG = SimConfig.from_duration(1.0, 0.01)

@@ -218,8 +218,13 @@ if AVAILABLE:
                     kk[st, 3], kk[st, 4], kk[st, 5] = ax, ay, az
                     kk[st, 6], kk[st, 7], kk[st, 8] = ys[9], ys[10], ys[11]
                     kk[st, 9], kk[st, 10], kk[st, 11] = bx, by, bz
+                V_exact = max(math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5]) + dt * aP0, 0.0)
                 for q in range(12):
                     y[q] = y[q] + (dt / 6.0) * (kk[0, q] + 2.0 * kk[1, q] + 2.0 * kk[2, q] + kk[3, q])
+                # exact speed restored (jaxguide.engagement.project_speed)
+                V_num = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5])
+                sc = V_exact / (V_num if V_num > 0 else 1.0)
+                y[3], y[4], y[5] = y[3] * sc, y[4] * sc, y[5] * sc
                 dx, dy, dz = y[6] - y[0], y[7] - y[1], y[8] - y[2]
                 r = math.sqrt(dx * dx + dy * dy + dz * dz)
                 eps = r - rd

@@ -1,0 +1,144 @@
+"""Worst-case search, gradients through the simulator, sensitivities, rare events.
+
+All runs are short (tf = 2 s, dt = 0.01 s, K = 4 control points) and in
+float64 so finite differences are meaningful; one configuration is shared so
+the compiled functions are reused across tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxguide import falsify as F
+from jaxguide import integrate
+
+TF, DT, K = 2.0, 0.01, 4
+B = 8            # every forward batch in this file (one compilation)
+
+
+@pytest.fixture(autouse=True)
+def _chunk8(monkeypatch):
+    monkeypatch.setattr(F, "DEFAULT_CHUNK", B)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _single(params, config):
+    return F.rollout(params, config, checkpoint=False)
+
+
+def _setup(phi=1.0, **kw):
+    return F.scenario_setup("MT", "kinematic", a_max=(1.0, 3.0, 3.0), K=K, tf=TF, dt=DT,
+                            phi=phi, **kw)
+
+
+def test_profile_hook_constant_equals_bias(x64):
+    """A constant profile flies exactly the body_bias maneuver (bit-identical metrics)."""
+    p, c = _setup(phi=0.0)
+    u0 = jnp.asarray([0.3, -0.7, 0.9])
+    prof = F.with_profile(p, jnp.broadcast_to(u0, (K, 3)))
+    m1, _ = integrate.simulate(jax.random.PRNGKey(0), prof, c)
+    bias = dataclasses.replace(p.target, body_bias=p.target.body_amax * u0, profile=None)
+    c0 = dataclasses.replace(c, target_profile_points=0, random_inputs=False)
+    m0, _ = integrate.simulate(jax.random.PRNGKey(0), p.replace(target=bias), c0)
+    for k in ("margin_min", "eps_ss", "effort", "r_min"):
+        assert np.asarray(m1[k]) == np.asarray(m0[k]), k
+
+
+def test_profile_segments_and_batch(x64):
+    """Segment index floor(K t / tf); SoA batch equals single runs."""
+    k = jnp.arange(int(round(TF / DT)))
+    prof = jnp.arange(K, dtype=float)[:, None] * jnp.ones(3)
+    seg = jax.vmap(lambda kk: integrate.profile_draw(prof, kk, len(k), K)[0])(k)
+    assert np.array_equal(np.asarray(seg), np.repeat(np.arange(K), len(k) // K))
+    p, c = _setup()
+    units = np.random.default_rng(0).uniform(-1, 1, (B, K, 3))
+    soft, m = F.evaluate(jnp.asarray(units), p, c)
+    for i in range(2):
+        soft_i, m_i = _single(F.with_profile(p, jnp.asarray(units[i])), c)
+        np.testing.assert_allclose(np.asarray(m["margin_min"][i]), np.asarray(m_i["margin_min"]),
+                                   rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(soft[i]), np.asarray(soft_i), rtol=1e-12)
+    # soft-min is a lower bound within T log(2(N+1))
+    T, N = 0.05, int(round(TF / DT))
+    exact = np.asarray(m["margin_min"])
+    assert np.all(np.asarray(soft) <= exact + 1e-12)
+    assert np.all(np.asarray(soft) >= exact - T * np.log(2 * (N + 1)) - 1e-12)
+
+
+@pytest.mark.parametrize("phi", [0.0, 1.0])
+def test_profile_gradients_finite(x64, phi):
+    """Gradients are finite with the exact sign (phi = 0) and the boundary layer."""
+    p, c = _setup(phi=phi)
+    th = jnp.asarray(np.random.default_rng(1).normal(size=(2, K, 3)))
+    soft, exact, g = F.soft_margin_and_grad(th, p, c)
+    assert np.all(np.isfinite(np.asarray(g)))
+    assert np.all(np.isfinite(np.asarray(soft))) and np.all(np.isfinite(np.asarray(exact)))
+    assert np.abs(np.asarray(g)).max() > 0
+
+
+def test_profile_gradient_matches_fd(x64):
+    """∂ρ_T/∂θ agrees with central differences where the law is smooth (phi > 0, float64)."""
+    p, c = _setup(phi=1.0)
+    th = jnp.asarray(np.random.default_rng(2).normal(size=(2, K, 3)) * 0.5)
+    _, _, g = F.soft_margin_and_grad(th, p, c)
+    h = 1e-5
+    idx = [(0, 0, 0), (0, 1, 1), (0, 2, 2), (0, 3, 1)]
+    pert = np.zeros((2 * len(idx), K, 3))
+    for j, (_, a, b) in enumerate(idx):
+        pert[2 * j, a, b], pert[2 * j + 1, a, b] = h, -h
+    soft, _ = F.evaluate(jnp.tanh(th[0] + jnp.asarray(pert)), p, c)
+    soft = np.asarray(soft)
+    for j, ix in enumerate(idx):
+        fd = (soft[2 * j] - soft[2 * j + 1]) / (2 * h)
+        np.testing.assert_allclose(float(g[ix]), fd, rtol=1e-4, atol=1e-7)
+
+
+def test_gain_sensitivities_match_fd(x64):
+    p, c = _setup(phi=1.0)
+    p = F.with_profile(p, jnp.full((K, 3), 0.5))
+    df = F.gain_sensitivities(p, c)
+    assert set(df["param"]) == set(F.GAIN_NAMES)
+    assert np.all(np.isfinite(df["grad"]))
+    smooth = df[df["metric"].isin(["soft_margin", "margin_min", "eps_ss"])]
+    bad = smooth[(smooth["abs_err"] > 1e-6) & (smooth["rel_err"] > 1e-3)]
+    assert bad.empty, bad
+
+
+def test_searches_and_rerun(x64, tmp_path):
+    p, c = _setup(phi=0.0)
+    table, res = F.compare(p, c, starts=2, iters=2, generations=2)
+    assert list(table["method"]) == list(F.METHODS)
+    assert table["sims"].nunique() == 1 or (table["sims"] >= table["sims"].iloc[0]).all()
+    for r in res:
+        assert np.isfinite(r.best_margin) and r.best_unit.shape == (K, 3)
+        assert np.all(np.abs(r.best_unit) <= 1)
+    g = res[0]
+    assert g.history == sorted(g.history, reverse=True)   # best-so-far is monotone
+    path = tmp_path / "w.npz"
+    F.save_engagement(path, F.with_profile(p, jnp.asarray(g.best_unit)), c, {"method": "gradient"})
+    p2, c2, meta = F.load_engagement(path)
+    assert c2 == c and meta["method"] == "gradient"
+    m = F.rerun(path, tmp_path / "rerun")
+    assert abs(m["margin_min"] - g.best_margin) < 1e-9
+    for f in ("trajectory.parquet", "metrics.json", "errors.png", "controls.png", "trajectory_3d.png"):
+        assert (tmp_path / "rerun" / f).exists()
+
+
+def test_importance_weights_unbiased(x64):
+    """With b below ε(0) every engagement violates: the IS estimate must be ≈ 1 (E_q[w] = 1)."""
+    p, c = _setup(phi=0.0)
+    p = p.replace(bounds=dataclasses.replace(p.bounds, b=p.bounds.b * 0 + 1.0))
+    center = np.full((K, 3), 0.8)
+    r = F.importance_sampling(p, c, center, n=256, lam=0.5, sigma=0.3)
+    assert r["n_hits"] == 256
+    assert abs(r["p_hat"] - 1.0) < 4 * r["std_err"] + 0.02
+    mc = F.plain_mc_probability(p, c, n=256)
+    assert mc["p_hat"] == 1.0
+    ce = F.cross_entropy_is(p, c, n_level=16, n_final=128)
+    assert ce["levels"] == 1 and abs(ce["p_hat"] - 1.0) < 4 * ce["std_err"] + 0.05

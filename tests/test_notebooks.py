@@ -1,0 +1,106 @@
+"""The example notebooks: stripped in git, in sync with their generator, and runnable.
+
+Each notebook is executed top to bottom with nbclient in a real IPython kernel at the
+reduced sizes of ``JAXGUIDE_NB_QUICK=1``; any cell error fails the test.  The kernel is
+this interpreter: a kernelspec pointing at ``sys.executable`` is written to a temporary
+Jupyter data directory (put first on ``JUPYTER_PATH``), so the test needs nothing but
+``pip install -e .[test]`` (ipykernel) — no ``ipykernel install``, no user-level state.
+The full-size runs are marked ``slow``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+pytest.importorskip("ipykernel")
+
+ROOT = Path(__file__).resolve().parents[1]
+NB_DIR = ROOT / "notebooks"
+NOTEBOOKS = ("01_reproduce_paper.ipynb", "02_gain_tuning.ipynb", "03_safety_report.ipynb")
+KERNEL = "jaxguide-test-python"
+
+
+def _generator():
+    spec = importlib.util.spec_from_file_location("make_notebooks", NB_DIR / "make_notebooks.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def kernel_env(tmp_path_factory):
+    """A kernelspec for this interpreter on JUPYTER_PATH (restored afterwards)."""
+    data = tmp_path_factory.mktemp("jupyter_data")
+    kdir = data / "kernels" / KERNEL
+    kdir.mkdir(parents=True)
+    (kdir / "kernel.json").write_text(json.dumps({
+        "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+        "display_name": "jaxguide test (this interpreter)", "language": "python",
+    }))
+    old = {k: os.environ.get(k) for k in ("JUPYTER_PATH", "JAXGUIDE_NB_QUICK", "JAXGUIDE_NB_OUT")}
+    os.environ["JUPYTER_PATH"] = os.pathsep.join(filter(None, [str(data), old["JUPYTER_PATH"]]))
+    yield data
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def _execute(name: str, workdir: Path, quick: bool):
+    os.environ["JAXGUIDE_NB_QUICK"] = "1" if quick else "0"
+    os.environ["JAXGUIDE_NB_OUT"] = str(workdir / "out")
+    nb = nbformat.read(NB_DIR / name, as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=600, kernel_name=KERNEL, allow_errors=False,
+                                     resources={"metadata": {"path": str(workdir)}})
+    client.execute()
+    return nb
+
+
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_committed_notebooks_have_no_outputs(name):
+    nb = nbformat.read(NB_DIR / name, as_version=4)
+    nbformat.validate(nb)
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            assert cell.outputs == [] and cell.execution_count is None, name
+    assert "widgets" not in nb.metadata
+
+
+def test_notebooks_match_their_generator(tmp_path):
+    gen = _generator()
+    assert gen.main(tmp_path) == 0
+    for name in NOTEBOOKS:
+        want = nbformat.read(tmp_path / name, as_version=4)
+        have = nbformat.read(NB_DIR / name, as_version=4)
+        assert [c.source for c in have.cells] == [c.source for c in want.cells], (
+            f"{name} differs from notebooks/make_notebooks.py; re-run the generator")
+
+
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_notebook_runs_quick(name, kernel_env, tmp_path):
+    nb = _execute(name, tmp_path, quick=True)
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
+              if o.output_type == "error"]
+    assert not errors
+    assert any(o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
+               for c in nb.cells if c.cell_type == "code" for o in c.outputs), "no figure shown"
+    out = tmp_path / "out"
+    if name.startswith("01"):
+        assert (out / "01_reproduce_paper" / "errata_barrier.png").is_file()
+    if name.startswith("03"):
+        assert (out / "03_safety_report" / "report" / "report.html").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_notebook_runs_full_size(name, kernel_env, tmp_path):
+    _execute(name, tmp_path, quick=False)

@@ -1,0 +1,395 @@
+"""``jaxguide report`` and the figure functions of jaxguide.report_plots.
+
+One small real run (a 3 × 2 K1 × K2 grid, 6 samples per cell, 3 s of flight; cheap,
+with violations at K2 = 1 and none at K2 = 30) is swept once per session with the CLI;
+the report is built from it (with re-simulations and a hold-out) and checked section by
+section, its HTML parsed with html.parser (every image must be an embedded PNG).  The
+figure functions are exercised on synthetic tables for the edge cases: no violations,
+all violations, one / zero / three grid axes, NaN and non-finite rows, empty tables.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import math
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.figure import Figure
+
+from jaxguide import cli, report, report_plots, stats
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+TINY_STUDY = """\
+name = "tiny_report"
+seed = 5
+samples = 6
+chunk = 16
+[sim]
+tf = 3.0
+dt = 0.01
+[base]
+scenario = "MT"
+plant = "uncertain"
+[grid]
+K1 = [0.002, 0.008, 0.011]
+K2 = [1.0, 30.0]
+[dispersion]
+r0 = {dist = "uniform", low = 10.0, high = 16.0}
+gamma_P0 = {dist = "uniform", low = -0.5, high = 0.5}
+chi_P0 = {dist = "uniform", low = -0.5, high = 0.5}
+V_P0 = {dist = "uniform", low = 6.0, high = 10.0}
+"""
+
+SECTIONS = ("Study and provenance", "Violation probability", "Per grid cell", "Grid maps",
+            "Distributions over all engagements", "Steady-state bound verdict",
+            "Worst engagements", "Gain recommendation", "Hold-out check")
+
+
+@pytest.fixture(scope="session")
+def run_dir(tmp_path_factory) -> Path:
+    base = tmp_path_factory.mktemp("report_run")
+    study = base / "tiny.toml"
+    study.write_text(TINY_STUDY)
+    out = base / "run"
+    assert cli.main(["sweep", str(study), "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def built(run_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report_out")
+    summary = report.build_report(run_dir, out, worst=2, holdout=5, conv_samples=2,
+                                  holdout_cells=1, progress=None)
+    return out, summary
+
+
+class _Collect(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.tags, self.imgs, self.headings, self._h, self.text = [], [], [], None, []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        if tag == "img":
+            self.imgs.append(dict(attrs))
+        if tag in ("h1", "h2", "h3", "h4"):
+            self._h = []
+
+    def handle_endtag(self, tag):
+        if tag in ("h1", "h2", "h3", "h4") and self._h is not None:
+            self.headings.append("".join(self._h))
+            self._h = None
+
+    def handle_data(self, data):
+        self.text.append(data)
+        if self._h is not None:
+            self._h.append(data)
+
+
+# ---------------------------------------------------------------- the real run
+
+def test_report_files_and_sections(built, run_dir):
+    out, summary = built
+    for name in ("report.html", "report.md", "summary.json"):
+        assert (out / name).is_file()
+    md = (out / "report.md").read_text()
+    for sec in SECTIONS:
+        assert sec in md, sec
+    # every figure referenced by the Markdown lies beside it
+    refs = [line.split("](", 1)[1].rstrip(")") for line in md.splitlines() if line.startswith("![")]
+    assert len(refs) >= 10
+    for ref in refs:
+        data = (out / ref).read_bytes()
+        assert data.startswith(PNG_MAGIC), ref
+    # rerun commands for the worst engagements, with the run directory
+    assert f"jaxguide rerun {run_dir} --id " in md
+
+
+def test_report_html_is_valid_and_self_contained(built):
+    out, _ = built
+    text = (out / "report.html").read_text()
+    p = _Collect()
+    p.feed(text)
+    p.close()
+    assert text.startswith("<!DOCTYPE html>") and p.tags[0] == "html"
+    for sec in SECTIONS:
+        assert any(sec in h for h in p.headings), sec
+    assert len(p.imgs) >= 10
+    for img in p.imgs:
+        src = img["src"]
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1]).startswith(PNG_MAGIC)
+        assert img.get("alt")
+    # nothing fetched from outside: no external src/href, no scripts
+    assert "<script" not in text and "http://" not in text and "https://" not in text
+    assert "table" in p.tags
+
+
+def test_summary_json_numbers(built, run_dir):
+    out, summary = built
+    js = json.loads((out / "summary.json").read_text())
+    df = pd.read_parquet(run_dir / "results.parquet")
+    n, k = len(df), int((df["status"] != "ok").sum())
+    o = js["overall"]
+    assert (o["n"], o["k"]) == (n, k) == (36, k)
+    assert o["ci_lo"] == pytest.approx(stats.clopper_pearson(k, n)[0])
+    assert o["upper"] == pytest.approx(stats.upper_bound(k, n))
+    assert js["certification"]["zero_failure_samples"] == 2995
+    assert js["grid_axes"] == ["grid.K1", "grid.K2"]
+    cells = pd.DataFrame(js["cells"])
+    assert len(cells) == 6 and cells["n"].tolist() == [6] * 6
+    assert cells["k"].sum() == k
+    for _, c in cells.iterrows():
+        lo, hi = stats.clopper_pearson(c["k"], c["n"])
+        assert c["ci_lo"] == pytest.approx(lo) and c["ci_hi"] == pytest.approx(hi)
+        if c["k"] == 0:
+            assert c["rule_of_three"] == pytest.approx(0.5)
+    # the recommendation is a non-empty Pareto subset, the hold-out ran fresh samples
+    rec = js["recommendation"]
+    assert set(rec["recommended_cells"]) <= set(rec["pareto_cells"]) <= set(cells["cell"])
+    assert rec["recommended_cells"]
+    hold = js["holdout"]
+    assert hold["seed"] == 6 and hold["samples"] == 5 and len(hold["table"]) == 1
+    assert hold["table"][0]["n"] == 5
+    # the steady-state verdict counts finite engagements
+    ss = js["ss_bound"]
+    assert {r["bound"] for r in ss["table"]} == {"printed", "corrected"}
+    printed = next(r for r in ss["table"] if r["bound"] == "printed")
+    assert printed["finite engagements"] == int((~df["nonfinite"]).sum())
+    assert ss["window_start_s"] == pytest.approx(0.8 * 3.0)
+    assert printed["reached before window"] + ss["not_reached"] == printed["finite engagements"]
+    assert summary["convergence_time_definition"].startswith("for 2 re-simulated")
+
+
+def test_reruns_reproduce_the_stored_metrics(built, run_dir):
+    """The report's batched re-simulation gives the sweep's metrics (same key, same params)."""
+    _, summary = built
+    groups = summary["worst"]["groups"]
+    assert groups and groups[0]["engagements"]
+    df = pd.read_parquet(run_dir / "results.parquet")
+    worst_ids = report.worst_engagements(df, 2)["id"].tolist()
+    assert [e["id"] for e in groups[0]["engagements"]] == worst_ids
+    for e in groups[0]["engagements"]:
+        assert e["rerun_matches"] is True
+        assert e["rerun_margin_min"] == pytest.approx(e["margin_min"], rel=1e-5, abs=1e-5)
+
+
+def test_cli_report(run_dir, tmp_path, capsys):
+    out = tmp_path / "cli_report"
+    rc = cli.main(["report", str(run_dir), "--out", str(out), "--worst", "1",
+                   "--conv-samples", "0", "--no-rerun"])
+    assert rc == 0
+    assert "report: tiny_report:" in capsys.readouterr().out
+    assert (out / "report.html").is_file() and (out / "summary.json").is_file()
+    assert cli.main(["report", str(tmp_path / "missing")]) == 2
+    assert cli.main(["report", str(run_dir), "--worst", "-1", "--out", str(out)]) == 2
+    assert cli.main(["report", str(run_dir), "--confidence", "1.5", "--out", str(out)]) == 2
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli.main(["report", str(empty)]) == 2
+
+
+# ---------------------------------------------------------------- units on synthetic tables
+
+def _fake(axes: dict, samples=20, fail=0.1, nonfinite=0, nan_rows=0, seed=0) -> pd.DataFrame:
+    """A results-like table: one row per engagement, grid columns 'grid.<name>'."""
+    rng = np.random.default_rng(seed)
+    names = list(axes)
+    grids = np.meshgrid(*[np.asarray(v, float) for v in axes.values()], indexing="ij") if axes else []
+    n_cells = int(np.prod([len(v) for v in axes.values()])) if axes else 1
+    rows = []
+    for c in range(n_cells):
+        for s in range(samples):
+            r = dict(id=c * samples + s, cell=c, sample=s, a=5.0, b=15.0)
+            for name, g in zip(names, grids):
+                r[f"grid.{name}"] = r[name] = float(g.ravel()[c])
+            bad = rng.random() < fail
+            r.update(eps_min=rng.uniform(-7 if bad else -4.5, 0), eps_max=rng.uniform(0, 10),
+                     eps_ss=rng.lognormal(-2, 1), effort=rng.lognormal(7, 0.5),
+                     violated=bad, nonfinite=False, status="violated" if bad else "ok",
+                     ss_bound_printed=0.3, ss_bound_corrected=rng.choice([0.5, np.nan]))
+            r["margin_min"] = min(r["b"] - r["eps_max"], r["eps_min"] + r["a"])
+            r["ss_bound_holds"] = r["eps_ss"] <= r["ss_bound_printed"]
+            r["ss_bound_corrected_holds"] = bool(r["eps_ss"] <= (r["ss_bound_corrected"] or -1))
+            r["k2_condition_met"] = True
+            rows.append(r)
+    df = pd.DataFrame(rows)
+    if nonfinite:
+        idx = df.index[:nonfinite]
+        df.loc[idx, ["nonfinite", "violated"]] = True
+        df.loc[idx, "status"] = "nonfinite"
+        df.loc[idx, ["margin_min", "eps_max", "effort"]] = [-1e12, 1e12, 1e15]
+    if nan_rows:
+        df.loc[df.index[-nan_rows:], ["eps_min", "eps_max", "eps_ss", "margin_min", "effort"]] = np.nan
+    return df
+
+
+def _png(fig) -> bytes:
+    assert isinstance(fig, Figure)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=40)
+    data = buf.getvalue()
+    assert data.startswith(PNG_MAGIC)
+    return data
+
+
+CASES = {
+    "two_axes_some": dict(axes={"K1": [0.002, 0.008], "K2": [1.0, 10.0, 30.0]}, fail=0.2),
+    "no_violations": dict(axes={"K1": [0.002, 0.008], "K2": [1.0, 30.0]}, fail=0.0),
+    "all_violations": dict(axes={"K1": [0.002, 0.008], "K2": [1.0, 30.0]}, fail=1.0),
+    "one_axis": dict(axes={"K2": [1.0, 3.0, 10.0, 30.0]}, fail=0.2),
+    "no_axis": dict(axes={}, fail=0.1),
+    "three_axes": dict(axes={"K1": [0.002, 0.008], "K2": [1.0, 30.0], "phi": [0.0, 0.5]}, fail=0.2),
+    "nan_and_nonfinite": dict(axes={"K1": [0.002, 0.008], "K2": [1.0, 30.0]}, fail=0.1,
+                              nonfinite=3, nan_rows=4),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_figure_functions_edge_cases(case):
+    spec = CASES[case]
+    df = _fake(**spec)
+    axes = [f"grid.{a}" for a in spec["axes"]]
+    cells = report.attach_axes(report.cell_table(df), df, axes)
+    assert cells["n"].sum() == len(df)
+    if case == "no_violations":
+        assert (cells["k"] == 0).all() and np.allclose(cells["rule_of_three"], 3 / 20)
+    if case == "all_violations":
+        assert (cells["ci_hi"] == 1.0).all() and (cells["p_hat"] == 1.0).all()
+    if case == "nan_and_nonfinite":
+        assert np.isneginf(cells["margin_worst"]).any()
+    _png(report_plots.plot_violation_grid(cells, axes))
+    for col in ("margin_worst", "eps_ss_p95", "effort_median"):
+        _png(report_plots.plot_grid_metric(cells, axes, col, label=f"{col} (unit)",
+                                           center=0.0 if col == "margin_worst" else None,
+                                           refs=report.SS_REFS if col == "eps_ss_p95" else ()))
+    _png(report_plots.plot_eps_ecdf(df))
+    _png(report_plots.plot_margin_hist(df))
+    _png(report_plots.plot_ss_scatter(df))
+    mask = report.recommend(cells)
+    assert mask.shape == (len(cells),)
+    _png(report_plots.plot_pareto(cells, "upper", "margin_worst", mask=mask, x_label="x", y_label="y"))
+
+
+def test_figure_functions_on_empty_and_degenerate_tables():
+    empty = _fake({"K1": [1.0]}).iloc[:0]
+    _png(report_plots.plot_eps_ecdf(empty))
+    _png(report_plots.plot_margin_hist(empty))
+    _png(report_plots.plot_ss_scatter(empty))
+    _png(report_plots.plot_cell_heatmap(pd.DataFrame(columns=["x", "y", "v"]), "x", "y", "v", label="v"))
+    _png(report_plots.plot_cell_lines(pd.DataFrame(columns=["x", "v"]), "x", "v", label="v"))
+    _png(report_plots.plot_error_overlay([], 5.0, 15.0))
+    _png(report_plots.plot_pareto(pd.DataFrame(columns=["cell", "u", "m"]), "u", "m", mask=[],
+                                  x_label="u", y_label="m"))
+    # all-NaN metric columns, a single engagement, swept bounds (normalized ECDF)
+    df = _fake({"K1": [1.0, 2.0]}, samples=1)
+    df["eps_ss"] = np.nan
+    _png(report_plots.plot_ss_scatter(df))
+    df2 = _fake({"a": [3.0, 5.0]}, samples=5)
+    df2["a"] = df2["grid.a"]
+    _png(report_plots.plot_eps_ecdf(df2))
+    # the overlay clips diverging runs
+    t = np.linspace(0, 1, 11)
+    tr = pd.DataFrame(dict(t=t, eps=np.where(t > 0.5, 1e9, 0.0)))
+    _png(report_plots.plot_error_overlay([("x", tr)], 5.0, 15.0))
+
+
+def test_axis_labels_have_units():
+    assert report_plots.axis_label("grid.K1") == r"$K_1$ (m$^{-2}$ s$^{-1}$)"
+    assert "m/s$^2$" in report_plots.axis_label("K2")
+    assert "(×)" in report_plots.axis_label("grid.disturbance.amp_scale")
+    assert "gamma" in report_plots.axis_label("disturbance.amp_gamma")
+    assert report_plots.axis_label("grid.unknown_thing") == "unknown_thing"
+
+
+def test_cell_table_marginal_and_failure_definition():
+    df = _fake({"K1": [1.0, 2.0], "K2": [1.0, 2.0], "phi": [0.0, 0.5]}, fail=0.3, nonfinite=2)
+    full = report.cell_table(df)
+    assert len(full) == 8
+    marg = report.cell_table(df, by=["grid.K1", "grid.K2"])
+    assert len(marg) == 4 and marg["n"].tolist() == [40] * 4
+    assert marg["k"].sum() == full["k"].sum() == int((df["status"] != "ok").sum())
+    assert full["n_nonfinite"].sum() == 2
+    assert full["n_violated"].sum() == int((df["status"] == "violated").sum())
+
+
+def test_worst_engagements_order():
+    df = _fake({"K1": [1.0]}, samples=10, nonfinite=1)
+    df.loc[df.index[1], "margin_min"] = -3.0
+    w = report.worst_engagements(df, 3)
+    assert w["status"].iloc[0] == "nonfinite"
+    assert w["margin_min"].iloc[1] == -3.0
+    assert list(w["margin_min"].iloc[1:]) == sorted(w["margin_min"].iloc[1:])
+    assert len(report.worst_engagements(df, 0)) == 0
+
+
+def test_convergence_time():
+    t = np.linspace(0.0, 10.0, 101)
+    eps = 5.0 * np.exp(-t)
+    tr = pd.DataFrame(dict(t=t, eps=eps))
+    tc = report.convergence_time(tr, 5.0, 15.0, tol_frac=0.1)   # band 0.5 m
+    assert tc == pytest.approx(t[np.argmax(eps <= 0.5)])
+    assert report.convergence_time(tr.assign(eps=2.0), 5.0, 15.0) == math.inf
+    bounce = eps.copy()
+    bounce[80] = 1.0                                           # leaves the band at t = 8
+    assert report.convergence_time(tr.assign(eps=bounce), 5.0, 15.0) == pytest.approx(8.1)
+    assert report.convergence_time(tr.assign(eps=0.0), 5.0, 15.0) == 0.0
+    assert report.convergence_time(tr.assign(eps=np.nan), 5.0, 15.0) == math.inf
+
+
+def test_grid_axes_from_meta_variants():
+    df = _fake({"K1": [1.0, 2.0], "K2": [1.0, 2.0]})
+    assert report.grid_axes({"grid_columns": ["grid.K1", "grid.K2"]}, df) == ["grid.K1", "grid.K2"]
+    assert report.grid_axes({"grid_axes": ["K2", "K1"]}, df.drop(columns=["K1", "K2"])) == ["grid.K2", "grid.K1"]
+    assert report.grid_axes({}, df, {"grid": {"K1": [1, 2], "K2": [1, 2]}}) in (
+        ["K1", "K2"], ["grid.K1", "grid.K2"])
+    inferred = report.grid_axes({}, df)
+    assert set(inferred) >= {"grid.K1", "grid.K2"}
+
+
+def test_pin_study():
+    raw = {"name": "x", "seed": 3, "samples": 100, "grid": {"K1": [1, 2], "K2": {"linspace": [1, 2, 3]}}}
+    pinned = report.pin_study(raw, {"grid.K1": 2.0, "grid.K2": 1.5}, samples=7, seed=9)
+    assert pinned["grid"] == {"K1": [2.0], "K2": [1.5]}
+    assert pinned["samples"] == 7 and pinned["seed"] == 9
+    assert raw["samples"] == 100 and raw["grid"]["K1"] == [1, 2]      # not modified
+    assert "grid" not in report.pin_study({"seed": 1}, {}, samples=3, seed=2)
+
+
+def test_doc_renders_markdown_and_html(tmp_path):
+    doc = report.Doc("T <x>")
+    doc.h(1, "Head")
+    doc.p("some `code` and **bold** & <tag>")
+    doc.ul(["a", "b"])
+    doc.code("jaxguide rerun R --id 1 --out O")
+    doc.table(pd.DataFrame(dict(a=[1, 2], b=[0.5, np.nan], c=[-np.inf, 1e-9])))
+    fig = Figure(figsize=(2, 2))
+    fig.subplots().plot([0, 1])
+    doc.figure("f", fig, "cap")
+    md, htm = doc.write(tmp_path, tmp_path / "figures")
+    m, h = md.read_text(), htm.read_text()
+    assert "![cap](figures/f.png)" in m and "| a | b | c |" in m and "−∞" in m
+    assert "<code>code</code>" in h and "<b>bold</b>" in h and "&lt;tag&gt;" in h
+    assert "T &lt;x&gt;" in h
+    p = _Collect()
+    p.feed(h)
+    assert len(p.imgs) == 1 and p.imgs[0]["src"].startswith("data:image/png;base64,")
+
+
+def test_reaching_time_estimate():
+    df = pd.DataFrame(dict(r0=[23.5, 12.0, 10.0, 23.5], r_d=12.0, a=5.0, b=15.0, K1=0.011,
+                           K2=[6.0, 6.0, 6.0, 3.0], delta_bound=3.15))
+    t = report.reaching_time_estimate(df)
+    alpha0 = (15.0**2 - 11.5**2) * 0.011 * 11.5**3           # ε(0) = 11.5 m > 0: c = b
+    assert t[0] == pytest.approx(alpha0 / (6.0 - 3.15))
+    assert t[1] == 0.0                                       # ε(0) = 0: on the surface
+    assert t[2] == pytest.approx((25.0 - 4.0) * 0.011 * 8.0 / 2.85)   # ε(0) = −2: c = a
+    assert t[3] == math.inf                                  # K2 < sup|Δ|: never
+    assert np.isnan(report.reaching_time_estimate(pd.DataFrame(dict(K1=[1.0])))).all()
