@@ -155,6 +155,43 @@ axes[0].legend(fontsize=9)
 fig.savefig(OUT / "errata_barrier.png", dpi=90)
 fig'''),
     ("md", """\
+## P-SITL-like: the three scenarios on the quadrotor plant at 20 Hz
+
+The paper's third plant ran the law on a PX4/Gazebo quadrotor with a 20 Hz guidance loop.
+`jaxguide.plants_hifi` models it without Gazebo: thrust and attitude with a second-order
+attitude loop, tilt and thrust limits, drag, a PX4-style acceleration → thrust/attitude chain,
+guidance held for 0.05 s.  At 20 Hz the paper's exact-sign law is beyond its fast-mode limit
+(`docs/guidance_rate.md`), so these cases use the boundary layer φ = 0.5 m/s and the
+lateral limit g·tan(45°) the airframe can fly (`plants_hifi.sitl_scenario`)."""),
+    ("code", '''\
+from jaxguide import plants_hifi
+
+rows, sitl = [], {}
+for sc in scenarios.SCENARIOS:
+    params = plants_hifi.sitl_scenario(sc, dt=DT)
+    m, df = trajectory.run_single(params, make_config(DT, TF, plant="quadrotor"), warn=False)
+    sitl[sc] = (df, params)
+    late = df[df.t >= 50.0].eps
+    rows.append(dict(scenario=sc, eps_min=m["eps_min"], eps_max=m["eps_max"], violated=m["violated"],
+                     margin_min=m["margin_min"], eps_ss=m["eps_ss"],
+                     late_peak_to_peak=float(late.max() - late.min())))
+sitl_summary = pd.DataFrame(rows)
+display(sitl_summary.round(3))
+fig = Figure(figsize=(15, 4.5), layout="constrained")
+axes = fig.subplots(1, 3, sharey=True)
+for ax, sc in zip(axes, scenarios.SCENARIOS):
+    df, p = sitl[sc]
+    ax.plot(df.t, df.eps, lw=1.2, label="quadrotor, 20 Hz")
+    ax.axhline(float(p.bounds.b), color="k", ls="--", lw=1, label="b")
+    ax.axhline(-float(p.bounds.a), color="tab:red", ls="--", lw=1, label="−a")
+    ax.set_title(f"{sc} / P-SITL-like")
+    ax.set_xlabel("t (s)")
+    ax.grid(alpha=0.3)
+axes[0].set_ylabel("ε (m)")
+axes[0].legend(fontsize=9)
+fig.savefig(OUT / "sitl_errors.png", dpi=90)
+fig'''),
+    ("md", """\
 ## The steady-state claim (Section III-B) against the P-Uncertain runs
 
 The paper bounds |ε_ss| by (|Δ| / (max(a, b)² K1 K2))^(1/3); ERRATA.md explains why that
@@ -376,6 +413,8 @@ display(Markdown(Path(summary["files"]["md"]).read_text().split("## Grid maps")[
 def build(cells) -> nbformat.NotebookNode:
     nb = new_notebook()
     nb.cells = [new_markdown_cell(src) if kind == "md" else new_code_cell(src) for kind, src in cells]
+    for i, cell in enumerate(nb.cells):   # deterministic ids: regenerating changes nothing
+        cell.id = f"cell-{i:02d}"
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.metadata["language_info"] = {"name": "python"}
     return nb
