@@ -12,6 +12,15 @@ CEM vs random bang-bang vs plain Monte Carlo at equal simulation budgets),
 overall worst case re-simulated: trajectory.parquet, metrics.json, PNGs).
 With ``--is N``: ``rare_event.csv`` (importance sampling around the worst
 profile vs plain MC, N samples each).
+
+    jaxguide falsify --tune-gains --scenario MT --tf 10 --tune-steps 20 --out DIR
+
+``--tune-gains``: gradient-guided gain tuning instead of the search
+(:func:`jaxguide.falsify.tune_gains`): Adam ascent of the batch soft-min of the
+soft margin over log-gains (``--tune-names``, default K1,K2), minus a penalty on
+mean effort above ``--effort-budget``; the batch is the zero maneuver plus
+``--tune-batch`` − 1 random bang-bang target profiles.  Writes ``tuning.csv``
+(one row per step: gains, soft margin, effort, objective, exact margin_min).
 """
 
 from __future__ import annotations
@@ -58,6 +67,15 @@ def register(sub) -> None:
     p.add_argument("--is", dest="is_n", type=int, default=0,
                    help="also estimate P(violation) by IS and plain MC with this many samples each")
     p.add_argument("--rerun", default=None, help="a saved worst_*.npz: re-simulate it into --out")
+    p.add_argument("--tune-gains", action="store_true",
+                   help="tune the gains by gradient ascent of the soft margin (writes tuning.csv)")
+    p.add_argument("--tune-steps", type=int, default=20)
+    p.add_argument("--tune-lr", type=float, default=0.05, help="Adam step on the log-gains")
+    p.add_argument("--tune-names", default="K1,K2", help="comma-separated gains to tune")
+    p.add_argument("--tune-batch", type=int, default=4,
+                   help="engagements in the worst-case batch (zero maneuver + random bang-bang)")
+    p.add_argument("--effort-budget", type=float, default=None,
+                   help="mean effort above which a penalty applies (default: none)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=run)
 
@@ -97,6 +115,8 @@ def run(args) -> int:
     if args.points < 1 or args.starts < 1 or args.iters < 1:
         raise InputError("--points, --starts, --iters: allowed: >= 1")
     params, config = _base(args)
+    if args.tune_gains:
+        return _tune(args, params, config, out)
     ratio = falsify.grad_cost_ratio(params, config, args.starts, args.temperature)
     gc = ratio if args.grad_cost == "measured" else float(args.grad_cost)
     table, res = falsify.compare(params, config, args.starts, args.iters, args.lr,
@@ -136,6 +156,35 @@ def run(args) -> int:
         lines += ["", "## P(margin_min <= 0)", "", pd.DataFrame(rows).to_string(index=False)]
     (out / "comparison.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    return 0
+
+
+def _tune(args, params, config, out) -> int:
+    import numpy as np
+
+    from . import falsify
+
+    if args.tune_steps < 0 or args.tune_batch < 1:
+        raise InputError("--tune-steps: allowed: >= 0; --tune-batch: allowed: >= 1")
+    names = tuple(n.strip() for n in args.tune_names.split(",") if n.strip())
+    bad = [n for n in names if n not in falsify.TUNE_NAMES]
+    if bad or not names:
+        raise InputError(f"--tune-names: {args.tune_names!r}; allowed: a comma-separated subset "
+                         f"of {','.join(falsify.TUNE_NAMES)}")
+    if args.effort_budget is not None and not args.effort_budget > 0:
+        raise InputError(f"--effort-budget: {args.effort_budget:g}; allowed: > 0")
+    rng = np.random.default_rng(args.seed)
+    units = np.concatenate([np.zeros((1, args.points, 3)),
+                            rng.choice([-1.0, 1.0], (args.tune_batch - 1, args.points, 3))])
+    hist, gains = falsify.tune_gains(params, config, steps=args.tune_steps, lr=args.tune_lr,
+                                     effort_budget=args.effort_budget, names=names, units=units,
+                                     temperature=args.temperature)
+    hist.to_csv(out / "tuning.csv", index=False)
+    first, last = hist.iloc[0], hist.iloc[-1]
+    print(f"tune-gains: {', '.join(f'{k} {first[k]:.4g} -> {v:.4g}' for k, v in gains.items())}; "
+          f"soft margin {first['soft_margin']:.4g} -> {last['soft_margin']:.4g} m, effort "
+          f"{first['effort']:.4g} -> {last['effort']:.4g}, margin_min {first['margin_min']:.4g} -> "
+          f"{last['margin_min']:.4g} m; {out / 'tuning.csv'}")
     return 0
 
 

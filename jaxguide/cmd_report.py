@@ -40,7 +40,8 @@ def cmd_report(args) -> int:
                                   confidence=args.confidence, target_p=args.target_p,
                                   conv_samples=conv, conv_tol=args.conv_tol,
                                   holdout_cells=max(1, args.holdout_cells),
-                                  holdout_seed=args.holdout_seed, rerun=not args.no_rerun)
+                                  holdout_seed=args.holdout_seed, rerun=not args.no_rerun,
+                                  sensitivities=not args.no_sensitivities)
     o = summary["overall"]
     print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
           f"{args.confidence:.0%} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
@@ -80,4 +81,7 @@ def register(subparsers) -> None:
                         "(default 0.1)")
     p.add_argument("--no-rerun", action="store_true",
                    help="no re-simulation (no trajectories, no convergence time)")
+    p.add_argument("--no-sensitivities", action="store_true",
+                   help="leave out the gain sensitivities (reverse-mode derivatives of "
+                        "margin_min and eps_ss of one engagement of the recommended cell)")
     p.set_defaults(func=cmd_report)

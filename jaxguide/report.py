@@ -657,7 +657,8 @@ def _axes_for_figures(run: Run, df: pd.DataFrame, confidence):
 def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
                  confidence: float = stats.DEFAULT_CONFIDENCE, target_p: float = 1e-3,
                  conv_samples: int = 8, conv_tol: float = 0.1, holdout_cells: int = 3,
-                 holdout_seed: int | None = None, rerun: bool = True, progress=print) -> dict:
+                 holdout_seed: int | None = None, rerun: bool = True,
+                 sensitivities: bool = True, progress=print) -> dict:
     """Write ``report.html``, ``report.md`` (+ ``figures/``) and ``summary.json``.
 
     Args:
@@ -673,6 +674,9 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
         holdout_cells: how many of the ranked Pareto cells the hold-out re-runs.
         holdout_seed: seed of the hold-out (default: the run's seed + 1).
         rerun: re-simulate at all (False: no trajectories, no convergence time).
+        sensitivities: add the gain sensitivities (reverse mode and finite
+            differences) of one engagement of the top recommended cell, over
+            min(tf, 20 s); a failure there leaves a note, the report is still written.
         progress: a callable for progress lines (None: silent).
 
     Returns:
@@ -775,6 +779,17 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
         doc.p("Main grid axes: " + ", ".join(f"`{a}`" for a in fig_axes[:2])
               + (f"; one panel per value of `{fig_axes[2]}`" if len(fig_axes) > 2 else "") + ".")
     _grid_figures(doc, fcells, fig_axes, confidence)
+    if sensitivities and len(df):
+        doc.h(2, "Gain sensitivities")
+        try:
+            summary["sensitivities"] = _sensitivity_section(doc, run, df, cells, say)
+        except Exception as exc:  # noqa: BLE001 - report what failed, keep the rest
+            doc.p(f"**Gain sensitivities failed** ({_short_error(exc)}); the rest of the report "
+                  "is unaffected.")
+            say(f"report: warning: gain sensitivities failed ({_short_error(exc)})")
+            summary["sensitivities"] = dict(error=_short_error(exc))
+    else:
+        summary["sensitivities"] = None
 
     # ---------------------------------------------------------------- distributions
     doc.h(1, "Distributions over all engagements")
@@ -1113,13 +1128,9 @@ def _worst_section(doc: Doc, run: Run, df: pd.DataFrame, n: int, rerun: bool, sa
     return dict(groups=out_groups)
 
 
-def _recommend_section(doc: Doc, run: Run, cells: pd.DataFrame, conv_note: str) -> dict:
-    mask = recommend(cells)
-    used = [c for c in OBJECTIVES if c in cells and cells[c].notna().any()]
-    doc.p("Pareto set of grid cells over: " + "; ".join(OBJECTIVE_LABELS[c] for c in used)
-          + f". Convergence time: {conv_note}.")
-    doc.p("**Chosen on the same samples that rate it**: the intervals of these cells are "
-          "optimistic (selection bias). Use `--holdout N` for an independent check.")
+def _ranked_recommendation(cells: pd.DataFrame, mask=None) -> tuple[pd.DataFrame, str]:
+    """The ranked Pareto cells with a ``recommended`` column, and the rule used."""
+    mask = recommend(cells) if mask is None else mask
     ranked = rank_recommended(cells, mask)
     safe = ranked["k"] == 0
     if safe.any():
@@ -1129,6 +1140,17 @@ def _recommend_section(doc: Doc, run: Run, cells: pd.DataFrame, conv_note: str) 
         best = ranked["upper"].min()
         rule = "no cell is failure-free: the Pareto cells with the smallest upper bound"
         ranked["recommended"] = (ranked["upper"] == best).to_numpy()
+    return ranked, rule
+
+
+def _recommend_section(doc: Doc, run: Run, cells: pd.DataFrame, conv_note: str) -> dict:
+    mask = recommend(cells)
+    used = [c for c in OBJECTIVES if c in cells and cells[c].notna().any()]
+    doc.p("Pareto set of grid cells over: " + "; ".join(OBJECTIVE_LABELS[c] for c in used)
+          + f". Convergence time: {conv_note}.")
+    doc.p("**Chosen on the same samples that rate it**: the intervals of these cells are "
+          "optimistic (selection bias). Use `--holdout N` for an independent check.")
+    ranked, rule = _ranked_recommendation(cells, mask)
     doc.p(f"**Recommended**: {rule}, ranked by upper bound, then convergence time "
           "(p90), worst margin and effort (the order of the table). The rest of the Pareto set trades safety "
           "for effort or speed.")
@@ -1144,6 +1166,105 @@ def _recommend_section(doc: Doc, run: Run, cells: pd.DataFrame, conv_note: str) 
     return dict(objectives={c: OBJECTIVES[c] for c in used}, pareto_cells=ranked["cell"].tolist(),
                 recommended_cells=ranked.loc[ranked["recommended"], "cell"].tolist(), rule=rule,
                 table=ranked[[c for c in show if c in ranked]], selection_note="chosen on the same samples")
+
+
+SENS_TF_MAX = 20.0      # s: the sensitivities use min(tf, this) of flight
+
+
+def sensitivity_engagement(run: Run, df: pd.DataFrame, cells: pd.DataFrame,
+                           tf_max: float = SENS_TF_MAX):
+    """(row, params, config, cell, recommended) of the engagement whose gain sensitivities the
+    report shows: the first engagement (lowest id) of the top recommended cell (else of
+    the first cell), one engagement's parameters (scalar leaves, the current float dtype)
+    and the run's config shortened to min(tf, tf_max), without trajectory recording."""
+    import jax
+
+    from . import studies
+
+    recommended = False
+    cell = None
+    if "cell" in df and len(cells):
+        ranked, _ = _ranked_recommendation(cells)
+        rec = ranked.loc[ranked["recommended"], "cell"].tolist() if len(ranked) else []
+        if rec:
+            cell, recommended = rec[0], True
+        else:
+            cell = sorted(df["cell"].unique())[0]
+        sub = df[df["cell"] == cell]
+    else:
+        sub = df
+    row = sub.sort_values("id").iloc[[0]] if "id" in sub else sub.iloc[[0]]
+    params = jax.tree_util.tree_map(lambda x: x[0], studies.params_from_table(row))
+    cfg = run_config(run)
+    n = max(1, int(round(min(cfg.tf, float(tf_max)) / cfg.dt)))
+    cfg = dataclasses.replace(cfg, n_steps=n, save_stride=None)
+    return row.iloc[0], params, cfg, cell, recommended
+
+
+def _sensitivity_section(doc: Doc, run: Run, df: pd.DataFrame, cells: pd.DataFrame, say,
+                         tf_max: float = SENS_TF_MAX, temperature: float = 0.05) -> dict:
+    """∂(margin_min, eps_ss)/∂θ of one engagement (reverse mode, float64) with central
+    differences (:func:`jaxguide.falsify.gain_sensitivities`)."""
+    import jax
+
+    from . import falsify
+
+    t0 = time.perf_counter()
+    with jax.enable_x64(True):   # params built inside: float64 leaves, FD meaningful
+        row, params, cfg, cell, recommended = sensitivity_engagement(run, df, cells, tf_max)
+        phi = float(np.asarray(params.gains.phi))
+        say(f"report: gain sensitivities of engagement {int(row['id'])} (cell {cell}), "
+            f"{cfg.tf:g} s")
+        # forward mode: the same pathwise derivative as reverse mode, for 7 parameters
+        # cheaper to compile (the section's runtime is mostly compilation)
+        sens = falsify.gain_sensitivities(params, cfg, temperature=temperature, mode="fwd",
+                                          checkpoint=False)
+    piv = {met: sens[sens["metric"] == met].set_index("param") for met in
+           ("margin_min", "soft_margin", "eps_ss")}
+    rows = []
+    for k in sens["param"].unique():
+        mm, ee, so = piv["margin_min"].loc[k], piv["eps_ss"].loc[k], piv["soft_margin"].loc[k]
+        err = max(float(mm["rel_err"]), float(ee["rel_err"]))
+        ok = all(float(r["abs_err"]) <= 1e-6 or float(r["rel_err"]) <= 1e-2 for r in (mm, ee))
+        rows.append({"parameter": k, "value": float(mm["value"]),
+                     "d margin_min/dθ": float(mm["grad"]), "d eps_ss/dθ": float(ee["grad"]),
+                     "d soft margin/dθ": float(so["grad"]),
+                     "FD d margin_min/dθ": float(mm["fd"]), "FD d eps_ss/dθ": float(ee["fd"]),
+                     "FD rel. error": err,
+                     "FD check": "ok" if ok else "differs"})
+    table = pd.DataFrame(rows)
+    where = (f"cell {cell} ({'top recommended' if recommended else 'no recommended cell: the first'})"
+             if cell is not None else "the run's only cell")
+    axes_txt = ", ".join(f"{_axis_name(a)} = {rp.fmt_value(row[a])}" for a in run.axes if a in row)
+    doc.p(f"Derivatives of the worst margin `margin_min`, the soft margin (soft-min, "
+          f"T = {temperature:g} m) and `eps_ss` with respect to the gains and bounds, by automatic "
+          f"differentiation through the simulator (forward mode, `jax.jacfwd`; float64), for engagement {int(row['id'])} of "
+          f"{where}{f' ({axes_txt})' if axes_txt else ''}, over the first {cfg.tf:g} s of flight "
+          f"(the run's dt = {cfg.dt:g} s; `eps_ss` is the mean |ε| over the last "
+          f"{cfg.ss_fraction:.0%} of that shortened run). `FD check`: central finite differences "
+          "(relative step 1e-5); `FD rel. error` is the larger relative error of the two derivatives, "
+          "`ok` if each agrees within 1 % (or 1e-6 absolute). "
+          "`margin_min` is a minimum over time: its derivative is that of the argmin sample.")
+    notes = []
+    if phi == 0.0:
+        notes.append("**phi = 0 (exact sign, no boundary layer)**: the sliding law switches "
+                     "discontinuously (grad of sign(z) is 0), and the derivative describes the *chattering "
+                     "sequence* (the fixed sequence of sign values of this run); it is not the derivative of "
+                     "the averaged sliding motion, and finite differences across a sign switch "
+                     "disagree with it (see docs/differentiation.md). A boundary layer phi > 0 "
+                     "gives a smooth, meaningful derivative.")
+    if cfg.random_inputs:
+        notes.append("The run has random target / disturbance inputs: the sensitivities use "
+                     "the draw of key 0, not this engagement's own key.")
+    for n in notes:
+        doc.p(n)
+    doc.table(table[["parameter", "value", "d margin_min/dθ", "d eps_ss/dθ", "d soft margin/dθ",
+                     "FD rel. error", "FD check"]])
+    wall = round(time.perf_counter() - t0, 3)
+    return dict(id=int(row["id"]), cell=None if cell is None else int(cell),
+                recommended_cell=recommended, tf=float(cfg.tf), dt=float(cfg.dt), phi=phi,
+                temperature=temperature, chattering_note=phi == 0.0, notes=notes,
+                table=table, long=sens, wall_s=wall)
 
 
 def _holdout_section(doc: Doc, run: Run, rec: dict, n: int, n_cells: int, seed, confidence,

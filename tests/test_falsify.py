@@ -142,3 +142,52 @@ def test_importance_weights_unbiased(x64):
     assert mc["p_hat"] == 1.0
     ce = F.cross_entropy_is(p, c, n_level=16, n_final=128)
     assert ce["levels"] == 1 and abs(ce["p_hat"] - 1.0) < 4 * ce["std_err"] + 0.05
+
+
+TUNE_TF, TUNE_STEPS = 5.0, 3
+
+
+def test_tune_gains_improves_soft_margin(x64, tmp_path):
+    """Adam over log-gains: the batch soft-min margin does not decrease, gains stay positive;
+    the CLI (same config, so the same compiled objective) writes tuning.csv."""
+    import pandas as pd
+
+    from jaxguide import cli
+
+    p, c = F.scenario_setup("MT", "kinematic", a_max=(1.0, 3.0, 3.0), K=K, tf=TUNE_TF, dt=DT,
+                            phi=1.0)
+    rng = np.random.default_rng(0)
+    units = np.concatenate([np.zeros((1, K, 3)), rng.choice([-1.0, 1.0], (1, K, 3))])
+    hist, gains = F.tune_gains(p, c, steps=TUNE_STEPS, lr=0.1, units=units)
+    assert list(hist.columns) == ["step", "K1", "K2", "soft_margin", "effort", "objective",
+                                  "margin_min", "grad_norm"]
+    assert list(hist["step"]) == list(range(TUNE_STEPS + 1))
+    assert np.all(np.isfinite(hist.to_numpy(float)))
+    assert (hist[["K1", "K2"]] > 0).all().all()
+    assert hist["soft_margin"].iloc[-1] >= hist["soft_margin"].iloc[0] - 1e-9
+    assert hist["objective"].iloc[-1] > hist["objective"].iloc[0]     # it moved uphill
+    assert gains == {k: hist[k].iloc[-1] for k in ("K1", "K2")}
+    assert (hist[["K1", "K2"]].iloc[0] != hist[["K1", "K2"]].iloc[-1]).all()
+    # soft-min over the batch is a lower bound of the exact worst margin
+    assert (hist["soft_margin"] <= hist["margin_min"] + 1e-9).all()
+    with pytest.raises(ValueError):
+        F.tune_gains(p, c, steps=1, names=("K1", "nope"))
+    with pytest.raises(ValueError):
+        F.tune_gains(p, c, steps=1, effort_budget=0.0)
+
+    out = tmp_path / "tune"
+    rc = cli.main(["falsify", "--tune-gains", "--scenario", "MT", "--points", str(K),
+                   "--tf", str(TUNE_TF), "--dt", str(DT), "--phi", "1.0", "--tune-steps",
+                   str(TUNE_STEPS), "--tune-lr", "0.1", "--tune-batch", "2", "--out", str(out)])
+    assert rc == 0
+    csv = pd.read_csv(out / "tuning.csv")
+    pd.testing.assert_frame_equal(csv, hist, check_exact=False, rtol=1e-9)
+    assert cli.main(["falsify", "--tune-gains", "--tune-names", "K9", "--out", str(out)]) == 2
+
+
+def test_tune_gains_effort_penalty(x64):
+    """With a budget below the effort flown the penalty is active: objective < soft margin."""
+    p, c = _setup(phi=1.0)
+    hist, _ = F.tune_gains(p, c, steps=1, lr=0.05, effort_budget=1e-3)
+    assert (hist["objective"] < hist["soft_margin"]).all()
+    assert (hist[["K1", "K2"]] > 0).all().all()

@@ -49,7 +49,7 @@ V_P0 = {dist = "uniform", low = 6.0, high = 10.0}
 
 SECTIONS = ("Study and provenance", "Violation probability", "Per grid cell", "Grid maps",
             "Distributions over all engagements", "Steady-state bound verdict",
-            "Worst engagements", "Gain recommendation", "Hold-out check")
+            "Worst engagements", "Gain recommendation", "Hold-out check", "Gain sensitivities")
 
 
 @pytest.fixture(scope="session")
@@ -184,8 +184,10 @@ def test_reruns_reproduce_the_stored_metrics(built, run_dir):
 def test_cli_report(run_dir, tmp_path, capsys):
     out = tmp_path / "cli_report"
     rc = cli.main(["report", str(run_dir), "--out", str(out), "--worst", "1",
-                   "--conv-samples", "0", "--no-rerun"])
+                   "--conv-samples", "0", "--no-rerun", "--no-sensitivities"])
     assert rc == 0
+    assert json.loads((out / "summary.json").read_text())["sensitivities"] is None
+    assert "Gain sensitivities" not in (out / "report.md").read_text()
     assert "report: tiny_report:" in capsys.readouterr().out
     assert (out / "report.html").is_file() and (out / "summary.json").is_file()
     assert cli.main(["report", str(tmp_path / "missing")]) == 2
@@ -194,6 +196,46 @@ def test_cli_report(run_dir, tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert cli.main(["report", str(empty)]) == 2
+
+
+def test_gain_sensitivities_section(built):
+    """The recommended cell's first engagement: derivatives, FD check, the phi = 0 note."""
+    out, summary = built
+    sens = summary["sensitivities"]
+    assert "error" not in sens, sens
+    rec = summary["recommendation"]["recommended_cells"]
+    assert sens["cell"] == rec[0] and sens["recommended_cell"]
+    assert sens["tf"] == pytest.approx(3.0) and sens["phi"] == 0.0 and sens["chattering_note"]
+    table = sens["table"]
+    assert list(table["parameter"]) == ["K1", "K2", "K_v", "a", "b", "w1", "w2"]
+    for c in ("d margin_min/dθ", "d eps_ss/dθ", "FD check"):
+        assert c in table
+    assert np.all(np.isfinite(table["d margin_min/dθ"].to_numpy(float)))
+    # margin_min = min(b − ε, ε + a) ...: at the argmin ∂/∂a is 0 or 1
+    assert table.set_index("parameter").loc["a", "d margin_min/dθ"] in (pytest.approx(0.0),
+                                                                       pytest.approx(1.0))
+    js = json.loads((out / "summary.json").read_text())["sensitivities"]
+    assert [r["parameter"] for r in js["table"]] == list(table["parameter"])
+    md = (out / "report.md").read_text()
+    sec = md.split("Gain sensitivities", 1)[1]
+    assert "| parameter |" in sec and "chattering" in sec and "docs/differentiation.md" in sec
+    assert "FD check" in (out / "report.html").read_text()
+
+
+def test_gain_sensitivities_failure_keeps_report(run_dir, tmp_path, monkeypatch):
+    from jaxguide import falsify
+
+    def boom(*a, **k):
+        raise RuntimeError("no derivatives today")
+
+    monkeypatch.setattr(falsify, "gain_sensitivities", boom)
+    out = tmp_path / "rep"
+    summary = report.build_report(run_dir, out, worst=0, conv_samples=0, rerun=False,
+                                  progress=None)
+    assert "no derivatives today" in summary["sensitivities"]["error"]
+    md = (out / "report.md").read_text()
+    assert "Gain sensitivities failed" in md and "Gain recommendation" in md
+    assert json.loads((out / "summary.json").read_text())["sensitivities"]["error"]
 
 
 # ---------------------------------------------------------------- units on synthetic tables
