@@ -20,7 +20,6 @@ counted in the title), an empty table (a figure saying so).
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
 
@@ -30,7 +29,7 @@ import pandas as pd
 from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
 
-from .plots import STYLE
+from .plots import _styled
 
 # -------------------------------------------------------------- labels and units
 
@@ -107,15 +106,6 @@ def fmt_value(v) -> str:
     if not math.isfinite(f):
         return "—" if math.isnan(f) else ("∞" if f > 0 else "−∞")
     return f"{f:.3g}"
-
-
-def _styled(fn):
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with mpl.rc_context(STYLE):
-            return fn(*args, **kwargs)
-
-    return wrapper
 
 
 def _finish(fig: Figure, path) -> Figure:
