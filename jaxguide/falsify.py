@@ -440,22 +440,10 @@ def importance_sampling(params, config, center, n: int = 2000, lam: float = 0.5,
     weight ``w = p/q_mix``.  Returns p_hat, std_err, cv (std_err / p_hat),
     ci95 (normal approximation), n, n_hits, ess.
     """
-    from scipy.stats import truncnorm
     rng = np.random.default_rng(seed)
     center = np.asarray(center, dtype=np.float64)
-    K = center.shape[0]
-    d = 3 * K
-    from_q = rng.uniform(size=n) < lam
-    u = rng.uniform(-1, 1, (n, K, 3))
-    a, b = (-1 - center) / sigma, (1 - center) / sigma
-    tn = truncnorm.rvs(np.broadcast_to(a, (n, K, 3)), np.broadcast_to(b, (n, K, 3)),
-                       loc=center, scale=sigma, random_state=rng)
-    u[from_q] = tn[from_q]
-    logp = -d * np.log(2.0)
-    logq = _truncnorm_logpdf(u, center, sigma)
-    w = np.exp(logp - np.logaddexp(np.log1p(-lam) + logp, np.log(lam) + logq))
-    _, ex = evaluate_chunked(u, params, config, temperature)
-    hit = (ex <= 0) | ~np.isfinite(ex)
+    _, ex, w = _mixture_is(params, config, center, sigma, n, lam, rng, temperature)
+    hit = ex <= 0          # non-finite margins come back as −inf: failures
     x = w * hit
     p = float(x.mean())
     se = float(x.std(ddof=1) / np.sqrt(n))
