@@ -3,7 +3,7 @@
     python -m benchmarks.guidance_rate            # both tables (~2-4 min on CPU)
     python -m benchmarks.guidance_rate --only sitl      # or: --only sensors, --only sweep
 
-1. P-SITL-like: ST, CVT, MT on the quadrotor plant (jaxguide.plants_hifi) at
+1. P-SITL-like: ST, CVT, MT on the quadrotor plant (jaxguide.sim.hifi) at
    20 Hz ZOH guidance, phi = 0.5 m/s, a_lat_max = g tan(45°); ε range, the
    excursions after convergence (t > 50 s: peak-to-peak, RMS, dominant period)
    against the period of the orbit's vertical motion (z_P − z_T).
@@ -29,8 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from jaxguide import integrate, plants_hifi, scenarios
-from jaxguide.params import Gains, Limits, PlantSpec, SimConfig
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim import hifi as plants_hifi
+from jaxguide.model import scenarios
+from jaxguide.model.params import Gains, Limits, PlantSpec, SimConfig
 
 OUT = Path(__file__).parent / "results"
 DT, TF, STRIDE = 0.01, 100.0, 2

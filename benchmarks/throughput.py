@@ -7,7 +7,7 @@
 Every measurement runs in its own subprocess, so the peak resident memory
 (VmHWM) is that measurement's own.  Same machine, same law (corrected, exact
 sign), same scenario family (bounded random body-frame target maneuvers,
-:mod:`jaxguide.bench`), dt = 0.01 s, fixed-step RK4 (SciPy: adaptive RK45).
+:mod:`jaxguide.sim.workload`), dt = 0.01 s, fixed-step RK4 (SciPy: adaptive RK45).
 The number of steps is chosen per batch so each timed run does about the same
 work; engagement-steps/s does not depend on it.  Results go to
 ``benchmarks/results/throughput.{md,csv}`` and PNG plots beside them.
@@ -39,8 +39,8 @@ def _peer_worker(impl, batch, steps, dtype, repeats, dt):
     import jax
 
     jax.config.update("jax_enable_x64", True)          # peers take float64 parameters
-    from jaxguide import bench
-    from jaxguide.bench import peak_rss_mb
+    from jaxguide.sim import workload as bench
+    from jaxguide.sim.workload import peak_rss_mb
 
     keys, params = bench.workload(batch)
     npdt = np.float32 if dtype == "float32" else np.float64
@@ -284,7 +284,7 @@ def write(rows, out, tag, info, args):
         sc = flop_row["step_cost"]
         L += ["", f"FLOPs per engagement-step: {sc['flops']:.0f} (+ {sc['transcendentals']:.0f} transcendental "
               f"sqrt), {sc['bytes accessed']:.0f} bytes accessed — XLA `cost_analysis()` of the compiled HLO of "
-              "exactly one scan step (`jaxguide.bench.step_cost`: one step minus the initial-state computation, "
+              "exactly one scan step (`jaxguide.sim.workload.step_cost`: one step minus the initial-state computation, "
               "divided by the batch). Peak = cores × clock × SIMD lanes × 2 (FMA) × 2 FMA ports = "
               f"{peak_gflops(info, 'float32'):.0f} GFLOP/s float32, {peak_gflops(info, 'float64'):.0f} float64 "
               "(XLA's CPU backend emits 256-bit vectors, so half of that is its practical ceiling)."]

@@ -13,8 +13,10 @@ from typing import Mapping
 import numpy as np
 import pandas as pd
 
-from . import studies, sweep
-from .sweep import load_results, rerun, summarize  # noqa: F401  (re-exported)
+from jaxguide.study import studies
+
+from jaxguide.study import sweep
+from jaxguide.study.sweep import load_results, rerun, summarize  # noqa: F401  (re-exported)
 
 
 def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
@@ -31,7 +33,7 @@ def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
             else 256).
         samples: override of the study's ``samples`` per grid cell.
         resume: continue an interrupted run in ``out``.
-        progress: callback receiving a :class:`jaxguide.sweep.Progress` per chunk.
+        progress: callback receiving a :class:`jaxguide.study.sweep.Progress` per chunk.
         devices: devices to split each chunk over (default: all local devices;
             an int n: the first n).
         scheduler: a Dask distributed scheduler address (``tcp://HOST:PORT``) or
@@ -39,7 +41,7 @@ def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
             "Running on a cluster"); same files and results as a local run.
 
     Raises:
-        jaxguide.validation.InputError: an invalid study (naming the key).
+        jaxguide.sim.validation.InputError: an invalid study (naming the key).
     """
     st = studies.load_study(study, samples=samples)
     plan = studies.expand(st)
@@ -65,7 +67,7 @@ def grid_view(df: pd.DataFrame) -> pd.DataFrame:
     ``eps_ss_median``, ``eps_ss_p95``, ``effort_mean`` (finite engagements),
     ``ss_bound_holds_rate``, ``ss_bound_corrected_holds_rate``.
     """
-    from .stats import upper_bound
+    from jaxguide.analysis.stats import upper_bound
 
     gcols = _grid_columns(df)
     status = df["status"].astype(str)

@@ -37,8 +37,8 @@ NB01 = [
 
 The six runs of the paper — stationary (ST), constant-velocity (CVT) and maneuvering (MT)
 target, each on the pure kinematics (P-Kinematic) and with the disturbance
-d(t) = 1·sin(t) m/s² (P-Uncertain) — with `jaxguide.scenarios`, `trajectory.run_single`
-and the paper-style figures of `jaxguide.plots`; then the errata
+d(t) = 1·sin(t) m/s² (P-Uncertain) — with `jaxguide.model.scenarios`, `trajectory.run_single`
+and the paper-style figures of `jaxguide.analysis.plots`; then the errata
 (`/work/shared/paper/ERRATA.md`) demonstrated: the barrier term **as printed** in eq. (ctrl)
 against the **corrected** one the proof of Theorem 2 needs.
 
@@ -50,9 +50,12 @@ import numpy as np
 import pandas as pd
 from IPython.display import display
 
-from jaxguide import plots, scenarios, theory, trajectory
-from jaxguide.cmd_simulate import make_config
-from jaxguide.plants import PLANTS
+from jaxguide.analysis import plots
+from jaxguide.model import scenarios
+from jaxguide.model import theory
+from jaxguide.sim import trajectory
+from jaxguide.cli.simulate import make_config
+from jaxguide.model.disturbances import PLANTS
 
 TF = scenarios.PAPER_TF   # 100 s; single runs are cheap, so QUICK keeps it (one compile per law)
 DT = 0.01
@@ -158,13 +161,13 @@ fig'''),
 ## P-SITL-like: the three scenarios on the quadrotor plant at 20 Hz
 
 The paper's third plant ran the law on a PX4/Gazebo quadrotor with a 20 Hz guidance loop.
-`jaxguide.plants_hifi` models it without Gazebo: thrust and attitude with a second-order
+`jaxguide.sim.hifi` models it without Gazebo: thrust and attitude with a second-order
 attitude loop, tilt and thrust limits, drag, a PX4-style acceleration → thrust/attitude chain,
 guidance held for 0.05 s.  At 20 Hz the paper's exact-sign law is beyond its fast-mode limit
 (`docs/guidance_rate.md`), so these cases use the boundary layer φ = 0.5 m/s and the
 lateral limit g·tan(45°) the airframe can fly (`plants_hifi.sitl_scenario`)."""),
     ("code", '''\
-from jaxguide import plants_hifi
+from jaxguide.sim import hifi as plants_hifi
 
 rows, sitl = [], {}
 for sc in scenarios.SCENARIOS:
@@ -224,7 +227,7 @@ NB02 = [
 A grid over the range-law gains K1 (stabilizing function α) and K2 (sliding gain), each cell
 with randomly dispersed initial conditions and a randomly turning target, run with
 `jaxguide.api.run_study`; per-cell statistics with exact (Clopper–Pearson) intervals from
-`jaxguide.report.cell_table`; heatmaps from `jaxguide.report_plots`; then a choice of gains
+`jaxguide.analysis.report.cell_table`; heatmaps from `jaxguide.analysis.report_plots`; then a choice of gains
 from the Pareto set and a hold-out check on fresh samples."""),
     ("code", SETUP.format(name="02_gain_tuning")),
     ("code", '''\
@@ -232,7 +235,10 @@ import numpy as np
 import pandas as pd
 from IPython.display import display
 
-from jaxguide import api, report, report_plots, stats
+from jaxguide import api
+from jaxguide.analysis import report
+from jaxguide.analysis import report_plots
+from jaxguide.analysis import stats
 
 K1 = [0.002, 0.005, 0.011] if QUICK else [0.002, 0.004, 0.006, 0.008, 0.011]
 K2 = [1.0, 6.0, 30.0] if QUICK else [1.0, 2.5, 6.0, 15.0, 40.0]
@@ -329,7 +335,11 @@ import numpy as np
 import pandas as pd
 from IPython.display import Markdown, display
 
-from jaxguide import api, plots, report, report_plots, stats
+from jaxguide import api
+from jaxguide.analysis import plots
+from jaxguide.analysis import report
+from jaxguide.analysis import report_plots
+from jaxguide.analysis import stats
 
 study = {
     "name": "nb03_mt_dispersion",

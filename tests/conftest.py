@@ -1,6 +1,6 @@
 """Shared fixtures of the core test suite.
 
-Precision: JAX defaults to float32, and :mod:`jaxguide.params` fixes each
+Precision: JAX defaults to float32, and :mod:`jaxguide.model.params` fixes each
 leaf's dtype when it is *constructed* (``jnp.result_type(float)``), so a test
 that wants float64 must build its params inside the x64 context.  The
 ``x64`` fixture enters ``jax.enable_x64(True)`` for the whole test.

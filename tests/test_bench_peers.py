@@ -18,8 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import bench, fastmath, integrate, scenarios
-from jaxguide.params import SimConfig, TargetSpec
+from jaxguide.sim import workload as bench
+from jaxguide.model import fastmath
+from jaxguide.sim import simulate as integrate
+from jaxguide.model import scenarios
+from jaxguide.model.params import SimConfig, TargetSpec
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))

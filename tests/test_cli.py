@@ -19,10 +19,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from jaxguide import cli, integrate, plots, scenarios, trajectory
-from jaxguide.cmd_simulate import FILES
-from jaxguide.metrics import METRIC_NAMES
-from jaxguide.params import SimConfig
+from jaxguide import cli
+from jaxguide.sim import simulate as integrate
+from jaxguide.analysis import plots
+from jaxguide.model import scenarios
+from jaxguide.sim import trajectory
+from jaxguide.cli.simulate import FILES
+from jaxguide.model.metrics import METRIC_NAMES
+from jaxguide.model.params import SimConfig
 
 REQUIRED_COLUMNS = ("t", "eps", "r", "V_P", "a_r", "a_gamma", "a_chi", "v_err", "x_P", "y_P",
                     "z_P", "x_T", "y_T", "z_T", "theta", "psi", "gamma_P", "chi_P", "r_dot", "U",

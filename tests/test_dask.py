@@ -12,7 +12,10 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from jaxguide import cli, dask_sweep, studies, sweep  # noqa: E402
+from jaxguide import cli
+from jaxguide.study import dask_runner as dask_sweep
+from jaxguide.study import studies
+from jaxguide.study import sweep  # noqa: E402
 
 from test_sweep import STUDY, make_plan  # noqa: E402
 

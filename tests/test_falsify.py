@@ -15,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import falsify as F
-from jaxguide import integrate
+from jaxguide.analysis import falsify as F
+from jaxguide.analysis import rerun as R
+from jaxguide.sim import simulate as integrate
 
 TF, DT, K = 2.0, 0.01, 4
 B = 8            # every forward batch in this file (one compilation)
@@ -121,8 +122,8 @@ def test_searches_and_rerun(x64, tmp_path):
     g = res[0]
     assert g.history == sorted(g.history, reverse=True)   # best-so-far is monotone
     path = tmp_path / "w.npz"
-    F.save_engagement(path, F.with_profile(p, jnp.asarray(g.best_unit)), c, {"method": "gradient"})
-    p2, c2, meta = F.load_engagement(path)
+    R.save_engagement(path, F.with_profile(p, jnp.asarray(g.best_unit)), c, {"method": "gradient"})
+    p2, c2, meta = R.load_engagement(path)
     assert c2 == c and meta["method"] == "gradient"
     m = F.rerun(path, tmp_path / "rerun")
     assert abs(m["margin_min"] - g.best_margin) < 1e-9

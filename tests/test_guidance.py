@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from jaxguide import guidance as G
-from jaxguide.guidance import GuidanceInputs
-from jaxguide.params import Bounds, Gains, Limits
+from jaxguide.model import guidance as G
+from jaxguide.model.guidance import GuidanceInputs
+from jaxguide.model.params import Bounds, Gains, Limits
 
 A, B = 5.0, 15.0
 

@@ -1,6 +1,6 @@
 """The paper's relative kinematics, eqs. (1)–(2) and (eff_Sta2), against the inertial model.
 
-Reference: central finite differences of :func:`jaxguide.frames.relative_state`
+Reference: central finite differences of :func:`jaxguide.model.frames.relative_state`
 along the inertial point-mass motion of both vehicles, whose inertial
 accelerations are the body-frame accelerations mapped by the frames of
 ERRATA.md ("Frames").  All in float64 over 256 random states away from the
@@ -17,9 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import engagement, frames, kinematics
-from jaxguide.kinematics import RelKinState
-from jaxguide.params import EngagementParams
+from jaxguide.model import engagement
+from jaxguide.model import frames
+from jaxguide.model import kinematics
+from jaxguide.model.kinematics import RelKinState
+from jaxguide.model.params import EngagementParams
 
 N = 256
 H = 1e-5          # FD step, s (truncation ~H², rounding ~1e-16/H)

@@ -31,8 +31,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import engagement, frames, guidance as G, integrate, scenarios
-from jaxguide.params import Bounds, Gains, Limits, SimConfig
+from jaxguide.model import engagement
+from jaxguide.model import frames
+from jaxguide.model import guidance as G
+from jaxguide.sim import simulate as integrate
+from jaxguide.model import scenarios
+from jaxguide.model.params import Bounds, Gains, Limits, SimConfig
 
 TRANSIENT = 0.01       # s: the unresolved initial turn (see module docstring)
 CHATTER = 1.05         # ΔV₂ ≤ CHATTER · ½ (K2 dt)² after the transient

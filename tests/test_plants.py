@@ -1,4 +1,4 @@
-"""Higher-fidelity plants and sensors (jaxguide.plants_hifi): limits, physics, noise.
+"""Higher-fidelity plants and sensors (jaxguide.sim.hifi): limits, physics, noise.
 
 Tolerances (stated with each test):
 * lagged plant with tau = 0 vs the kinematic plant (ST, 10 s, phi = 0.5):
@@ -18,8 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import integrate, plants_hifi, scenarios
-from jaxguide.params import Gains, Limits, PlantSpec, SimConfig
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim import hifi as plants_hifi
+from jaxguide.model import scenarios
+from jaxguide.model.params import Gains, Limits, PlantSpec, SimConfig
 
 KEY = jax.random.PRNGKey(0)
 EPS = ("eps_min", "eps_max", "margin_min", "eps_final", "eps_ss")
@@ -179,7 +181,7 @@ def test_cli_simulate_quadrotor_defaults(tmp_path):
 def test_plant_studies_expand(name, plant):
     from pathlib import Path
 
-    from jaxguide import studies
+    from jaxguide.study import studies
 
     path = Path(__file__).resolve().parents[1] / "studies" / f"{name}.toml"
     plan = studies.expand(studies.load_study(path))

@@ -1,4 +1,4 @@
-"""``jaxguide report`` and the figure functions of jaxguide.report_plots.
+"""``jaxguide report`` and the figure functions of jaxguide.analysis.report_plots.
 
 One small real run (a 3 × 2 K1 × K2 grid, 6 samples per cell, 3 s of flight; cheap,
 with violations at K2 = 1 and none at K2 = 30) is swept once per session with the CLI;
@@ -22,7 +22,10 @@ import pandas as pd
 import pytest
 from matplotlib.figure import Figure
 
-from jaxguide import cli, report, report_plots, stats
+from jaxguide import cli
+from jaxguide.analysis import report
+from jaxguide.analysis import report_plots
+from jaxguide.analysis import stats
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -223,7 +226,7 @@ def test_gain_sensitivities_section(built):
 
 
 def test_gain_sensitivities_failure_keeps_report(run_dir, tmp_path, monkeypatch):
-    from jaxguide import falsify
+    from jaxguide.analysis import falsify
 
     def boom(*a, **k):
         raise RuntimeError("no derivatives today")

@@ -21,8 +21,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import engagement, guidance, integrate, metrics, scenarios, theory, validation
-from jaxguide.params import (Bounds, DisturbanceSpec, EngagementParams, Gains, InitialCondition,
+from jaxguide.model import engagement
+from jaxguide.model import guidance
+from jaxguide.sim import simulate as integrate
+from jaxguide.model import metrics
+from jaxguide.model import scenarios
+from jaxguide.model import theory
+from jaxguide.sim import validation
+from jaxguide.model.params import (Bounds, DisturbanceSpec, EngagementParams, Gains, InitialCondition,
                              Limits, SimConfig, TargetSpec)
 
 KEY = jax.random.PRNGKey(0)
@@ -223,7 +229,7 @@ def test_new_values_do_not_recompile():
 
 
 def trajectory_metrics(traj, p: EngagementParams, cfg: SimConfig):
-    """The metric definitions of jaxguide.metrics, recomputed from a stride-1 trajectory."""
+    """The metric definitions of jaxguide.model.metrics, recomputed from a stride-1 trajectory."""
     a, b, r_d, V_d = (float(x) for x in (p.bounds.a, p.bounds.b, p.bounds.r_d, p.bounds.V_d))
     r = np.linalg.norm(traj["p_T"] - traj["p_P"], axis=-1)
     eps = r - r_d
@@ -371,7 +377,7 @@ def test_random_target_reproducible_and_bounded(x64):
 
 
 def test_target_body_acceleration_is_clipped(strict_x64, rng):
-    from jaxguide import targets
+    from jaxguide.model import targets
     spec = TargetSpec.make(body_amax=(0.5, 1.0, 2.0), body_bias=(0.4, -3.0, 1.0))
     draws = jnp.asarray(rng.uniform(-1, 1, (500, 3)))
     acc = np.asarray(jax.vmap(lambda u: targets.body_acceleration(spec, u))(draws))

@@ -1,4 +1,4 @@
-"""Exact binomial bounds, zero-failure sample sizes and Pareto sets (jaxguide.stats).
+"""Exact binomial bounds, zero-failure sample sizes and Pareto sets (jaxguide.analysis.stats).
 
 References: scipy.stats.binomtest(...).proportion_ci(method="exact") (Clopper–Pearson)
 and published values of the exact interval (e.g. Clopper & Pearson 1934 tables; any
@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from jaxguide import stats
+from jaxguide.analysis import stats
 
 
 @pytest.mark.parametrize("k, n, lo, hi", [

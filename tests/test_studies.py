@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxguide import cli, studies
-from jaxguide.validation import InputError
+from jaxguide import cli
+from jaxguide.study import studies
+from jaxguide.sim.validation import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,9 +18,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from jaxguide import api, cli, studies, sweep, theory
-from jaxguide.metrics import METRIC_NAMES
-from jaxguide.validation import InputError
+from jaxguide import api
+from jaxguide import cli
+from jaxguide.study import studies
+from jaxguide.analysis import rerun
+from jaxguide.study import sweep
+from jaxguide.model import theory
+from jaxguide.model.metrics import METRIC_NAMES
+from jaxguide.sim.validation import InputError
 
 TWO_PI = 2 * math.pi
 
@@ -265,9 +270,9 @@ def test_streaming_metrics_equal_trajectory_metrics(run_dir, rerun_out):
 
 def test_rerun_errors(run_dir, tmp_path):
     with pytest.raises(InputError, match=r"--id: 15 is out of range"):
-        sweep.rerun(run_dir, 15, tmp_path / "x")
+        rerun.rerun_sweep_engagement(run_dir, 15, tmp_path / "x")
     with pytest.raises(InputError, match="not a sweep directory"):
-        sweep.rerun(tmp_path, 0, tmp_path / "x")
+        rerun.rerun_sweep_engagement(tmp_path, 0, tmp_path / "x")
 
 
 # ---------------------------------------------------------------- non-finite, views, CLI

@@ -11,9 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide import scenarios, validation
-from jaxguide.params import (SimConfig)
-from jaxguide.validation import GuaranteeWarning, InputError
+from jaxguide.model import scenarios
+from jaxguide.sim import validation
+from jaxguide.model.params import (SimConfig)
+from jaxguide.sim.validation import GuaranteeWarning, InputError
 
 CFG = SimConfig.from_duration(1.0, 0.01)
 

@@ -1,10 +1,10 @@
 """Shared pieces of the peers: parameters as NumPy arrays, the initial state, the random draw.
 
-``pack(params)`` turns a batch of :class:`jaxguide.params.EngagementParams`
+``pack(params)`` turns a batch of :class:`jaxguide.model.params.EngagementParams`
 (leaves ``(B,)`` / ``(B, 3)``) into a dict of float64 NumPy arrays in
 structure-of-arrays layout (scalars ``(B,)``, 3-vectors ``(3, B)``), the
 layout every peer uses.  ``uniform_draw`` is the exact NumPy twin of
-:func:`jaxguide.integrate.uniform_draw`, so peers fly the same maneuvers.
+:func:`jaxguide.sim.simulate.uniform_draw`, so peers fly the same maneuvers.
 """
 
 from __future__ import annotations
@@ -37,8 +37,9 @@ def pack(params, dtype=np.float64) -> dict:
 
 
 def initial_state(params, dtype=np.float64):
-    """(p_P, v_P, p_T, v_T), each (3, B), as :func:`jaxguide.engagement.initial_state`."""
-    from jaxguide import engagement, integrate
+    """(p_P, v_P, p_T, v_T), each (3, B), as :func:`jaxguide.model.engagement.initial_state`."""
+    from jaxguide.model import engagement
+    from jaxguide.sim import simulate as integrate
 
     s = engagement.initial_state(integrate.to_soa(params))
     return tuple(np.array(x, dtype=dtype) for x in s)
@@ -69,7 +70,7 @@ def stream_key(k0, k1, stream: int):
 
 @np.errstate(over="ignore")
 def uniform_draw(skey, seg, dtype=np.float64):
-    """(3, B) uniform draw in (-1, 1): bit-identical to jaxguide.integrate.uniform_draw."""
+    """(3, B) uniform draw in (-1, 1): bit-identical to jaxguide.sim.simulate.uniform_draw."""
     h = _mix32(np.asarray(skey, np.uint32) ^ _mix32(np.asarray(seg).astype(np.int64).astype(np.uint32)))
     out = []
     for c in range(3):

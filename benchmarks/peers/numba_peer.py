@@ -221,7 +221,7 @@ if AVAILABLE:
                 V_exact = max(math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5]) + dt * aP0, 0.0)
                 for q in range(12):
                     y[q] = y[q] + (dt / 6.0) * (kk[0, q] + 2.0 * kk[1, q] + 2.0 * kk[2, q] + kk[3, q])
-                # exact speed restored (jaxguide.engagement.project_speed)
+                # exact speed restored (jaxguide.model.engagement.project_speed)
                 V_num = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5])
                 sc = V_exact / (V_num if V_num > 0 else 1.0)
                 y[3], y[4], y[5] = y[3] * sc, y[4] * sc, y[5] * sc

@@ -63,7 +63,7 @@ def _actuate(radial, lateral, v):
 
 
 def guidance(r, r_dot, centripetal, V_P, cgcx, sgcx, sx, p, law="corrected"):
-    """(a_r, a_gamma, a_chi, J) of the law (jaxguide.guidance.guidance)."""
+    """(a_r, a_gamma, a_chi, J) of the law (jaxguide.model.guidance.guidance)."""
     a_r = np.clip(-p["K_v"] * (V_P - p["V_d"]), -p["a_r_max"], p["a_r_max"])
     eps = r - p["r_d"]
     pos = eps > 0
@@ -146,7 +146,7 @@ def simulate(keys, params, n_steps, dt=0.01, random_inputs=True, law="corrected"
         k4_ = f(t + dt, tuple(x + dt * q for x, q in zip(s, k3_)))
         pP, vP, pT, vT = (x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + e)
                           for x, a, b, c, e in zip(s, k1_, k2_, k3_, k4_))
-        # exact speed V + dt·a^r restored (jaxguide.engagement.project_speed)
+        # exact speed V + dt·a^r restored (jaxguide.model.engagement.project_speed)
         V_num = _norm(vP)
         vP = vP * (np.maximum(_norm(s[1]) + dt * radP, 0.0) / np.where(V_num > 0, V_num, 1.0))
         r = _norm(pT - pP)

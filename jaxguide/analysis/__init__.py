@@ -1,0 +1,1 @@
+"""Analysis: statistics, per-cell aggregation, plots, worst-case search, rerun, the safety report."""

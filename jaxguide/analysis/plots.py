@@ -1,0 +1,281 @@
+"""Figures in the manner of the paper's Figs. 3–5, from a trajectory table.
+
+Each function takes a DataFrame with the columns of
+:func:`jaxguide.sim.trajectory.to_frame` (only those it draws are needed), plain
+floats for bounds, and returns a :class:`matplotlib.figure.Figure`; with
+``path`` it also saves a PNG.  Figures are built without pyplot (no global
+state, nothing to close; rendered with the Agg canvas), so they are safe in
+scripts, tests and threads, and display inline in Jupyter.  Pass ``ax`` /
+``axes`` to draw into an existing figure (e.g. a grid of scenarios).
+
+* :func:`plot_trajectory_3d` — Fig. 3: 3D paths of pursuer and target,
+  circles at the initial positions (as in the paper), squares at the final.
+* :func:`plot_errors` — Fig. 4: ε(t) with the bounds −a and b (dashed), and
+  the speed error V_P − V_d.
+* :func:`plot_controls` — Fig. 5: a^r, a^γ, a^χ.  The first command is a
+  spike of order 10³ m/s² (α ≈ −830 m/s at ε(0) ≈ 9 m, ERRATA "Numerics"),
+  so by default the y-axis is symmetric-log, linear within ±``linthresh``;
+  ``yscale="clip"`` instead uses a linear axis clipped to the range after
+  the initial transient, with the clipped peak written in the panel.
+
+Rows with NaN/Inf (a diverged run) are skipped where they would break a
+line, and the time series mark where the state first became non-finite; an
+empty or one-row table still gives a (sparse) figure.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping, Sequence
+
+import matplotlib as mpl
+import numpy as np
+from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the 3d projection)
+
+STYLE = {
+    "font.size": 11,
+    "axes.titlesize": 12,
+    "axes.labelsize": 11,
+    "legend.fontsize": 10,
+    "xtick.labelsize": 10,
+    "ytick.labelsize": 10,
+}
+PURSUER = "tab:blue"
+TARGET = "tab:red"
+CHANNELS = (("a_r", r"$a_P^r$", "tab:green"), ("a_gamma", r"$a_P^\gamma$", "tab:blue"),
+            ("a_chi", r"$a_P^\chi$", "tab:orange"))
+
+
+def _styled(fn):
+    """Run a figure function under :data:`STYLE` (rcParams are read at artist creation)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with mpl.rc_context(STYLE):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+def _col(df, name) -> np.ndarray:
+    """A column as float64 with ±Inf turned into NaN."""
+    v = np.asarray(df[name], dtype=float)
+    return np.where(np.isfinite(v), v, np.nan)
+
+
+def _finish(fig: Figure, path, tight: bool = False) -> Figure:
+    if path is not None:
+        fig.savefig(path, dpi=120, bbox_inches="tight" if tight else None)
+    return fig
+
+
+def _mark_nonfinite(ax, t: np.ndarray, y: np.ndarray) -> None:
+    """A vertical line and a note where y first turns NaN/Inf after finite samples (a diverged run)."""
+    fin = np.isfinite(y) & np.isfinite(t)
+    if not fin.any():
+        return
+    after = np.nonzero(~np.isfinite(y) & np.isfinite(t) & (np.arange(y.size) > np.argmax(fin)))[0]
+    if after.size:
+        t_bad = float(t[after[0]])
+        ax.axvline(t_bad, color="tab:purple", ls="-.", lw=1.0)
+        ax.text(0.01, 0.04, f"non-finite from t = {t_bad:.4g} s", transform=ax.transAxes,
+                ha="left", va="bottom", fontsize=9, color="tab:purple",
+                bbox=dict(fc="white", ec="tab:purple", alpha=0.9))
+
+
+def _bounds(bounds) -> tuple[float, float]:
+    """(a, b) from a Bounds-like object, a mapping with a and b, or a pair."""
+    if isinstance(bounds, Mapping):
+        a, b = bounds["a"], bounds["b"]
+    elif hasattr(bounds, "a") and hasattr(bounds, "b"):
+        a, b = bounds.a, bounds.b
+    elif isinstance(bounds, Sequence) and len(bounds) == 2:
+        a, b = bounds
+    else:
+        raise TypeError("bounds: expected (a, b), a mapping with 'a' and 'b', or a Bounds")
+    return float(np.asarray(a).reshape(())), float(np.asarray(b).reshape(()))
+
+
+def _title(base: str, title: str | None) -> str:
+    return f"{title}: {base}" if title else base
+
+
+@_styled
+def plot_trajectory_3d(df, title: str | None = None, path=None, ax=None,
+                       min_aspect: float = 0.3) -> Figure:
+    """3D paths of pursuer and target (paper Fig. 3).
+
+    Circles mark the initial positions, squares the final ones.  The box
+    aspect follows the data extents (equal scale on all axes) except that no
+    axis is drawn shorter than ``min_aspect`` times the longest, so a target
+    that travels far along one axis does not flatten the orbit to a line.
+    """
+    if ax is None:
+        fig = Figure(figsize=(7.5, 6.5))
+        ax = fig.add_subplot(projection="3d")
+    else:
+        fig = ax.figure
+    P = np.stack([_col(df, c) for c in ("x_P", "y_P", "z_P")], axis=1)
+    T = np.stack([_col(df, c) for c in ("x_T", "y_T", "z_T")], axis=1)
+    for X, colour, who in ((P, PURSUER, "pursuer"), (T, TARGET, "target")):
+        ok = np.all(np.isfinite(X), axis=1)
+        Xf = X[ok]
+        lw = 1.0 if who == "pursuer" else 1.8
+        ax.plot(Xf[:, 0], Xf[:, 1], Xf[:, 2], color=colour, lw=lw, label=who)
+        if len(Xf):
+            ax.scatter(*Xf[0], color=colour, marker="o", s=60, edgecolor="k", depthshade=False,
+                       label=f"{who} start")
+            ax.scatter(*Xf[-1], color=colour, marker="s", s=40, edgecolor="k", depthshade=False,
+                       label=f"{who} end")
+    allX = np.concatenate([P, T])
+    allX = allX[np.all(np.isfinite(allX), axis=1)]
+    if len(allX):
+        lo, hi = allX.min(axis=0), allX.max(axis=0)
+        span = np.maximum(hi - lo, 1.0)
+        span = np.maximum(span, min_aspect * span.max()) * 1.06  # 3 % margin each side
+        mid = 0.5 * (lo + hi)
+        ax.set_xlim(mid[0] - span[0] / 2, mid[0] + span[0] / 2)
+        ax.set_ylim(mid[1] - span[1] / 2, mid[1] + span[1] / 2)
+        ax.set_zlim(mid[2] - span[2] / 2, mid[2] + span[2] / 2)
+        ax.set_box_aspect(tuple(span / span.max()))
+    ax.set_xlabel("x (m)", labelpad=10)
+    ax.set_ylabel("y (m)", labelpad=10)
+    ax.set_zlabel("z (m)", labelpad=8)
+    ax.set_title(_title("pursuer and target trajectories", title))
+    ax.legend(loc="upper left", ncols=2, fontsize=9)
+    return _finish(fig, path, tight=True)
+
+
+@_styled
+def plot_errors(df, bounds, title: str | None = None, path=None, axes=None) -> Figure:
+    """Range error ε(t) with its bounds −a, b (dashed) and speed error V_P − V_d (paper Fig. 4).
+
+    Args:
+        df: table with columns ``t, eps, v_err``.
+        bounds: ``(a, b)`` in m, a mapping with ``a`` and ``b``, or a
+            :class:`~jaxguide.model.params.Bounds`.
+    """
+    a, b = _bounds(bounds)
+    if axes is None:
+        fig = Figure(figsize=(8.0, 6.0), layout="constrained")
+        axes = fig.subplots(2, 1, sharex=True)
+    else:
+        fig = axes[0].figure
+    t, eps, verr = _col(df, "t"), _col(df, "eps"), _col(df, "v_err")
+    ax = axes[0]
+    ax.plot(t, eps, color=PURSUER, lw=1.2, label=r"$\epsilon = r - r_d$")
+    ax.axhline(b, color="k", ls="--", lw=1.2, label=f"$b$ = {b:g} m")
+    ax.axhline(-a, color="tab:red", ls="--", lw=1.2, label=f"$-a$ = {-a:g} m")
+    ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
+    fin = eps[np.isfinite(eps)]
+    lo = min(-a, fin.min()) if fin.size else -a
+    hi = max(b, fin.max()) if fin.size else b
+    span = hi - lo
+    ax.set_ylim(lo - 0.08 * span, hi + 0.25 * span)  # headroom above b for the legend
+    ax.set_ylabel(r"$\epsilon$ (m)")
+    ax.set_title(_title("range error and its bounds", title))
+    ax.legend(loc="upper center", ncols=3)
+    _mark_nonfinite(ax, t, eps)
+    ax.grid(alpha=0.3)
+    ax = axes[1]
+    ax.plot(t, verr, color="tab:green", lw=1.2, label=r"$V_P - V_d$")
+    ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
+    ax.set_ylabel(r"$V_P - V_d$ (m/s)")
+    ax.set_xlabel("t (s)")
+    _mark_nonfinite(ax, t, verr)
+    ax.set_title("speed error")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+def _transient_end(t: np.ndarray, skip: float) -> float:
+    """Time after which the 'clip' range is computed: ``skip`` s, or 5 % of a short run."""
+    ft = t[np.isfinite(t)]
+    if not ft.size:
+        return 0.0
+    return min(float(ft[0]) + skip, float(ft[0]) + 0.05 * float(ft[-1] - ft[0]))
+
+
+def _running_mean(t: np.ndarray, y: np.ndarray, window: float) -> np.ndarray | None:
+    """Centred running mean of y over ``window`` s (NaN-aware); None if too few samples."""
+    ft = t[np.isfinite(t)]
+    if window <= 0 or ft.size < 3:
+        return None
+    step = float(np.median(np.diff(ft)))
+    n = int(round(window / step)) if step > 0 else 0
+    if n < 3 or n >= y.size:
+        return None
+    ok = np.isfinite(y)
+    kernel = np.ones(n)
+    num = np.convolve(np.where(ok, y, 0.0), kernel, mode="same")
+    den = np.convolve(ok.astype(float), kernel, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > n - 0.5, num / den, np.nan)  # full windows only
+
+
+@_styled
+def plot_controls(df, title: str | None = None, path=None, axes=None, yscale: str = "symlog",
+                  linthresh: float = 10.0, skip: float = 1.0, mean_window: float = 1.0) -> Figure:
+    """Guidance commands a^r, a^γ, a^χ vs time (paper Fig. 5), one panel each.
+
+    With the exact ``sign(z)`` a fixed-step run chatters by about ±K2/√D
+    every step, which at full resolution is a solid band; a black line shows
+    the running mean over ``mean_window`` s (0 = none).
+
+    Args:
+        df: table with columns ``t, a_r, a_gamma, a_chi``.
+        yscale: ``"symlog"`` (default; panels whose peak exceeds
+            ``linthresh`` get a symmetric-log axis, linear within
+            ±``linthresh`` m/s² (shaded), so the initial ~10³ m/s² spike and
+            the steady state are both visible; the others stay linear),
+            ``"linear"`` (full range), or ``"clip"`` (linear, y-range of the
+            samples after the first ``skip`` s; the clipped peak is written
+            in the panel).
+        linthresh: linear half-width of the symlog axis, m/s².
+        skip: length of the initial transient left out of the ``clip`` range, s.
+        mean_window: running-mean window, s.
+    """
+    if yscale not in ("symlog", "linear", "clip"):
+        raise ValueError(f"yscale: unknown {yscale!r}; allowed: symlog, linear, clip")
+    if axes is None:
+        fig = Figure(figsize=(8.0, 7.5), layout="constrained")
+        axes = fig.subplots(3, 1, sharex=True)
+    else:
+        fig = axes[0].figure
+    t = _col(df, "t")
+    t_clip = _transient_end(t, skip)
+    for ax, (name, label, colour) in zip(axes, CHANNELS):
+        y = _col(df, name)
+        ax.plot(t, y, color=colour, lw=0.7, label=label)
+        mean = _running_mean(t, y, mean_window)
+        if mean is not None:
+            ax.plot(t, mean, color="k", lw=1.0, label=f"{mean_window:g} s mean")
+        ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
+        fin = np.isfinite(y)
+        peak = float(np.max(np.abs(y[fin]))) if fin.any() else float("nan")
+        if yscale == "symlog" and peak > linthresh:
+            ax.set_yscale("symlog", linthresh=linthresh)
+            ax.axhspan(-linthresh, linthresh, color="0.93", zorder=0)
+        elif yscale == "clip":
+            late = fin & (t >= t_clip)
+            if late.any():
+                lo, hi = float(y[late].min()), float(y[late].max())
+                pad = max(0.08 * (hi - lo), 0.05)
+                ax.set_ylim(lo - pad, hi + pad)
+                if peak > max(abs(lo), abs(hi)) + pad:
+                    ax.text(0.01, 0.95, f"clipped: peak |{label}| = {peak:.4g} m/s²",
+                            transform=ax.transAxes, ha="left", va="top", fontsize=9,
+                            bbox=dict(fc="white", ec="0.7", alpha=0.9))
+        _mark_nonfinite(ax, t, y)
+        ax.set_ylabel(f"{label} (m/s²)")
+        ax.legend(loc="upper right", ncols=2,
+                  title=f"peak |{label}| = {peak:.4g} m/s²" if np.isfinite(peak) else None)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t (s)")
+    scale_note = {"symlog": f"symlog y-axis on panels exceeding ±{linthresh:g} m/s², linear in the shaded band",
+                  "linear": "linear y-axis",
+                  "clip": f"linear y-axis clipped to the range for t ≥ {t_clip:.3g} s"}[yscale]
+    axes[0].set_title(_title("guidance commands", title) + f"\n({scale_note})")
+    return _finish(fig, path)

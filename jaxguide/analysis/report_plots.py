@@ -1,0 +1,692 @@
+"""Figures of Monte Carlo results: grid heatmaps, CDFs, histograms, scatter, Pareto.
+
+Used by :mod:`jaxguide.analysis.report`, the CLI and the notebooks.  Like
+:mod:`jaxguide.analysis.plots`, every function builds a :class:`matplotlib.figure.Figure`
+without pyplot (no global state; safe in threads and tests; shows inline in
+Jupyter), returns it, and saves a PNG when given ``path``.
+
+Inputs are plain tables:
+
+* an *engagement table* (one row per engagement, the columns of the sweep's
+  ``results.parquet``: metrics such as ``eps_min``, ``margin_min``,
+  ``eps_ss``, bounds ``a``, ``b`` …), or
+* a *cell table* (one row per grid cell: the grid-axis columns plus
+  per-cell statistics, :func:`jaxguide.analysis.report.cell_table`).
+
+Edge cases are drawn, not raised: no violations, all violations, a single
+grid axis (line plot), no grid axis (one bar), NaN rows (skipped and
+counted in the title), an empty table (a figure saying so).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import matplotlib as mpl
+import numpy as np
+import pandas as pd
+from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
+from matplotlib.figure import Figure
+
+from jaxguide.analysis.plots import _styled
+
+# -------------------------------------------------------------- labels and units
+
+#: symbol and unit of the quantities that appear as grid axes or metrics
+#: (keyed by the last dotted component of a column name).
+QUANTITIES = {
+    "K1": (r"$K_1$", r"m$^{-2}$ s$^{-1}$"),
+    "K2": (r"$K_2$", r"m/s$^2$"),
+    "K_v": (r"$K_v$", r"s$^{-1}$"),
+    "w1": (r"$w_1$", ""),
+    "w2": (r"$w_2$", ""),
+    "phi": (r"$\phi$ (boundary layer)", "m/s"),
+    "a": (r"$a$", "m"),
+    "b": (r"$b$", "m"),
+    "r_d": (r"$r_d$", "m"),
+    "V_d": (r"$V_d$", "m/s"),
+    "a_lat_max": (r"$a_{lat,max}$", r"m/s$^2$"),
+    "a_r_max": (r"$a_{r,max}$", r"m/s$^2$"),
+    "D_min": (r"$D_{min}$", ""),
+    "r0": (r"$r_0$", "m"),
+    "theta0": (r"$\theta_0$", "rad"),
+    "psi0": (r"$\psi_0$", "rad"),
+    "V_P0": (r"$V_P(0)$", "m/s"),
+    "gamma_P0": (r"$\gamma_P(0)$", "rad"),
+    "chi_P0": (r"$\chi_P(0)$", "rad"),
+    "V_T0": (r"$V_T(0)$", "m/s"),
+    "body_amax": (r"target $a_{max}$", r"m/s$^2$"),
+    "rand_amp": (r"disturbance amplitude", r"m/s$^2$"),
+    "amp": (r"disturbance amplitude", r"m/s$^2$"),
+    "body_amax_scale": ("target maneuver scale", "×"),
+    "sin_amp_scale": ("target sinusoid scale", "×"),
+    "amp_scale": ("disturbance scale", "×"),
+    "rand_amp_scale": ("random disturbance scale", "×"),
+    "body_hold": ("maneuver hold time", "s"),
+    "rand_hold": ("disturbance hold time", "s"),
+    "omega": (r"disturbance $\omega$", "rad/s"),
+    "guidance_period_steps": ("guidance period", "steps"),
+    "guidance_dt": ("guidance period", "s"),
+    "dt": (r"$\Delta t$", "s"),
+    "eps_min": (r"$\epsilon_{min}$", "m"),
+    "eps_max": (r"$\epsilon_{max}$", "m"),
+    "eps_ss": (r"$\epsilon_{ss}$", "m"),
+    "margin_min": ("worst margin", "m"),
+    "effort": (r"effort $\int J\,dt$", r"m$^2$/s$^3$"),
+    "t_conv": ("convergence time", "s"),
+}
+
+
+_COMPONENTS = {"_x": "x", "_y": "y", "_z": "z", "_r": "r", "_gamma": r"\gamma", "_chi": r"\chi"}
+
+
+def axis_label(name: str) -> str:
+    """'symbol (unit)' for a column name such as ``K1``, ``grid.K1``,
+    ``grid.disturbance.amp_scale`` or ``disturbance.amp_gamma``; unknown names unchanged."""
+    key = str(name).split(".")[-1]
+    if key in QUANTITIES:
+        sym, unit = QUANTITIES[key]
+        return f"{sym} ({unit})" if unit else sym
+    for suffix, comp in _COMPONENTS.items():
+        if key.endswith(suffix) and key[: -len(suffix)] in QUANTITIES:
+            sym, unit = QUANTITIES[key[: -len(suffix)]]
+            sym = f"{sym}, ${comp}$ channel" if comp.startswith("\\") or len(comp) > 1 else f"{sym} [{comp}]"
+            return f"{sym} ({unit})" if unit else sym
+    name = str(name)
+    return name[len("grid."):] if name.startswith("grid.") else name
+
+
+def fmt_value(v) -> str:
+    """Compact tick / cell text: 3 significant digits, NaN as '—'."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(f):
+        return "—" if math.isnan(f) else ("∞" if f > 0 else "−∞")
+    return f"{f:.3g}"
+
+
+def _finish(fig: Figure, path) -> Figure:
+    if path is not None:
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+    return fig
+
+
+def _num(x) -> np.ndarray:
+    """Float array with ±Inf → NaN (bools become 0/1)."""
+    v = np.asarray(x, dtype=float)
+    return np.where(np.isfinite(v), v, np.nan)
+
+
+def _empty(ax, msg: str) -> None:
+    ax.text(0.5, 0.5, msg, transform=ax.transAxes, ha="center", va="center", fontsize=11,
+            color="0.3", bbox=dict(fc="0.95", ec="0.7"))
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _scalar_or_none(v):
+    """The single value of a column if it is constant (finite), else None."""
+    u = np.unique(_num(v)[np.isfinite(_num(v))]) if np.size(v) else np.array([])
+    return float(u[0]) if u.size == 1 else None
+
+
+# -------------------------------------------------------------- grid views
+
+def _norm(values, kind: str, vmin=None, vmax=None, center=None):
+    fin = values[np.isfinite(values)]
+    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else 0.0)
+    hi = vmax if vmax is not None else (float(fin.max()) if fin.size else 1.0)
+    if kind == "log":
+        pos = fin[fin > 0]
+        lo = vmin if vmin is not None else (float(pos.min()) if pos.size else 1e-3)
+        hi = vmax if vmax is not None else (float(pos.max()) if pos.size else 1.0)
+        if hi <= lo:
+            hi = lo * 10.0
+        return LogNorm(lo, hi)
+    if center is not None:
+        lo, hi = min(lo, center - 1e-9), max(hi, center + 1e-9)
+        return TwoSlopeNorm(vcenter=center, vmin=lo, vmax=hi)
+    if hi <= lo:
+        lo, hi = lo - 0.5, hi + 0.5
+    return Normalize(lo, hi)
+
+
+def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cmap,
+                  text: str | None, text_cols: Sequence[str] | None):
+    """Draw one heatmap panel; returns the image (for a colorbar)."""
+    xs = np.sort(cells[x].dropna().unique())
+    ys = np.sort(cells[y].dropna().unique())
+    Z = np.full((len(ys), len(xs)), np.nan)
+    T = [["" for _ in xs] for _ in ys]
+    xi = {v: i for i, v in enumerate(xs)}
+    yi = {v: i for i, v in enumerate(ys)}
+    for _, row in cells.iterrows():
+        if row[x] not in xi or row[y] not in yi:
+            continue
+        i, j = yi[row[y]], xi[row[x]]
+        Z[i, j] = float(row[value]) if pd.notna(row[value]) else np.nan
+        if text is not None:
+            vals = {c: row[c] for c in (text_cols or [])}
+            vals[value] = row[value]
+            try:
+                T[i][j] = text.format(**{k: _TextVal(v) for k, v in vals.items()})
+            except (KeyError, ValueError, IndexError):
+                T[i][j] = fmt_value(row[value])
+    cm = mpl.colormaps[cmap].with_extremes(bad="0.85")
+    lo_c, hi_c = float(norm.vmin), float(norm.vmax)
+    Z = np.where(np.isneginf(Z), lo_c - abs(lo_c) - 1.0, Z)   # −∞ → the "under" colour
+    Z = np.where(np.isposinf(Z), hi_c + abs(hi_c) + 1.0, Z)
+    masked = np.ma.masked_invalid(Z)
+    if isinstance(norm, LogNorm):
+        masked = np.ma.masked_where(~(Z > 0), Z)
+    im = ax.imshow(masked, origin="lower", aspect="auto", cmap=cm, norm=norm,
+                   interpolation="nearest")
+    ax.set_xticks(range(len(xs)), [fmt_value(v) for v in xs],
+                  rotation=45 if len(xs) > 6 else 0)
+    ax.set_yticks(range(len(ys)), [fmt_value(v) for v in ys])
+    ax.set_xlabel(axis_label(x))
+    ax.set_ylabel(axis_label(y))
+    if text is not None and len(xs) * len(ys) <= 144:
+        fs = 9 if len(xs) <= 6 else 7
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                if not T[i][j]:
+                    continue
+                v = Z[i, j]
+                dark = np.isfinite(v) and (not isinstance(norm, LogNorm) or v > 0) \
+                    and _luminance(cm(norm(v))) < 0.5
+                ax.text(j, i, T[i][j], ha="center", va="center", fontsize=fs,
+                        color="white" if dark else "black")
+    return im
+
+
+def _luminance(rgba) -> float:
+    r, g, b = rgba[:3]
+    return 0.299 * r + 0.587 * g + 0.114 * b
+
+
+class _TextVal:
+    """A value that formats with a format spec, or with :func:`fmt_value` for ``{x}``."""
+
+    def __init__(self, v):
+        self.v = v
+
+    def __format__(self, spec):
+        if not spec:
+            return fmt_value(self.v)
+        try:
+            f = float(self.v)
+        except (TypeError, ValueError):
+            return format(str(self.v), spec)
+        if math.isnan(f):
+            return "—"
+        return format(f, spec)
+
+
+@_styled
+def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label: str,
+                      title: str | None = None, cmap: str = "viridis", scale: str = "linear",
+                      vmin=None, vmax=None, center=None, text: str | None = "{%s}",
+                      text_cols: Sequence[str] | None = None, slice_by: str | None = None,
+                      ax=None, path=None, figsize=None) -> Figure:
+    """A per-cell value over two grid axes (one panel per value of ``slice_by``).
+
+    Args:
+        cells: cell table with columns ``x``, ``y``, ``value`` (and
+            ``slice_by``, ``text_cols``).
+        label: colorbar label, with units.
+        scale: ``"linear"`` or ``"log"`` (non-positive cells are grey).
+        center: a value to centre a diverging colormap on (e.g. 0 for margins).
+        text: per-cell annotation, a format string over ``value`` and
+            ``text_cols`` (default: the value); None for none.  ``{col}``
+            prints 3 significant digits.
+        slice_by: a third grid axis: one panel per value, shared colour scale.
+    """
+    if text == "{%s}":
+        text = "{" + value + "}"
+    slices = [None] if slice_by is None else list(np.sort(cells[slice_by].dropna().unique()))
+    if ax is not None:
+        fig, axes = ax.figure, [ax]
+        slices = slices[:1]
+    else:
+        n = max(len(slices), 1)
+        ncol = min(n, 3)
+        nrow = math.ceil(n / ncol)
+        w = figsize or (5.6 * ncol + 1.2, 4.6 * nrow)
+        fig = Figure(figsize=w, layout="constrained")
+        axes = list(np.atleast_1d(fig.subplots(nrow, ncol)).ravel())
+        for extra in axes[n:]:
+            extra.set_visible(False)
+    vals = (np.asarray(cells[value], dtype=float) if len(cells) and value in cells
+            else np.array([]))
+    if not len(cells) or value not in cells:
+        _empty(axes[0], f"no data for {value}")
+        return _finish(fig, path)
+    norm = _norm(vals, scale, vmin, vmax, center)
+    im = None
+    for a_, s in zip(axes, slices):
+        sub = cells if s is None else cells[cells[slice_by] == s]
+        im = _heatmap_axes(a_, sub, x, y, value, norm, cmap, text, text_cols)
+        if s is not None:
+            a_.set_title(f"{axis_label(slice_by)} = {fmt_value(s)}", fontsize=11)
+    fin = vals[np.isfinite(vals)]
+    under = bool(np.any(np.isneginf(vals)) or (fin.size and fin.min() < norm.vmin))
+    over = bool(np.any(np.isposinf(vals)) or (fin.size and fin.max() > norm.vmax))
+    extend = {(False, False): "neither", (True, False): "min", (False, True): "max",
+              (True, True): "both"}[(under, over)]
+    cb = fig.colorbar(im, ax=axes[: len(slices)], shrink=0.9, extend=extend)
+    cb.set_label(label)
+    if title:
+        fig.suptitle(title)
+    return _finish(fig, path)
+
+
+@_styled
+def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
+                    lo: str | None = None, hi: str | None = None, by: str | None = None,
+                    title: str | None = None, logx: bool | None = None, logy: bool = False,
+                    hline: float | None = None, hline_label: str | None = None,
+                    refs: Sequence[tuple[str, str]] = (), ax=None, path=None) -> Figure:
+    """A per-cell value against one grid axis, with an optional interval band.
+
+    ``lo``/``hi`` name interval columns (error bars); ``by`` draws one line
+    per value of another column; ``refs`` are ``(column, label)`` reference
+    curves drawn dashed (e.g. a predicted bound).  ``logx`` defaults to log
+    when the axis spans more than a factor 20 and is positive.
+    """
+    if ax is None:
+        fig = Figure(figsize=(7.5, 4.6), layout="constrained")
+        ax = fig.subplots()
+    else:
+        fig = ax.figure
+    if not len(cells) or value not in cells:
+        _empty(ax, f"no data for {value}")
+        return _finish(fig, path)
+    groups = [(None, cells)] if by is None else list(cells.groupby(by, sort=True))
+    for key, sub in groups:
+        sub = sub.sort_values(x)
+        xv, yv = _num(sub[x]), _num(sub[value])
+        lab = label if key is None else f"{axis_label(by)} = {fmt_value(key)}"
+        if lo is not None and hi is not None:
+            lo_v, hi_v = _num(sub[lo]), _num(sub[hi])
+            yerr = np.vstack([np.clip(yv - lo_v, 0, None), np.clip(hi_v - yv, 0, None)])
+            ax.errorbar(xv, yv, yerr=np.nan_to_num(yerr), marker="o", capsize=3, lw=1.4,
+                        label=lab + " (95 % CI)" if key is None else lab)
+        else:
+            ax.plot(xv, yv, marker="o", lw=1.4, label=lab)
+    srt = cells.sort_values(x)
+    for (col, lab), colour in zip(refs, ("k", "tab:purple", "tab:brown")):
+        if col in srt and srt[col].notna().any():
+            ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1,
+                    label=lab)
+    xs = _num(cells[x])
+    xs = xs[np.isfinite(xs)]
+    if logx is None:
+        logx = bool(xs.size and xs.min() > 0 and xs.max() / xs.min() > 20)
+    if logx:
+        ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("symlog", linthresh=1e-4)
+    if hline is not None:
+        ax.axhline(hline, color="k", ls="--", lw=1.0, label=hline_label)
+    ax.set_xlabel(axis_label(x))
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    if title:
+        ax.set_title(title)
+    return _finish(fig, path)
+
+
+@_styled
+def plot_cell_bars(cells: pd.DataFrame, value: str, *, label: str, lo: str | None = None,
+                   hi: str | None = None, title: str | None = None, path=None) -> Figure:
+    """A per-cell value as bars (a study without grid axes, or cells listed by id)."""
+    fig = Figure(figsize=(max(4.0, 0.5 * len(cells) + 2.5), 4.2), layout="constrained")
+    ax = fig.subplots()
+    if not len(cells) or value not in cells:
+        _empty(ax, f"no data for {value}")
+        return _finish(fig, path)
+    yv = _num(cells[value])
+    xs = np.arange(len(cells))
+    yerr = None
+    if lo is not None and hi is not None:
+        yerr = np.nan_to_num(np.vstack([np.clip(yv - _num(cells[lo]), 0, None),
+                                        np.clip(_num(cells[hi]) - yv, 0, None)]))
+    ax.bar(xs, np.nan_to_num(yv), yerr=yerr, capsize=4, color="tab:blue", alpha=0.8)
+    names = cells["cell"] if "cell" in cells else xs
+    ax.set_xticks(xs, [str(c) for c in names])
+    ax.set_xlabel("cell")
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3, axis="y")
+    if title:
+        ax.set_title(title)
+    return _finish(fig, path)
+
+
+def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, label: str,
+                     lo: str | None = None, hi: str | None = None, title: str | None = None,
+                     path=None, **heatmap_kw) -> Figure:
+    """Dispatch on the number of grid axes: 0 → bars, 1 → line (``refs``:
+    dashed reference curves), 2 → heatmap, 3 → one heatmap panel per value of
+    the third axis.  (For more axes pass
+    the marginal cell table over the first three; :func:`jaxguide.analysis.report.cell_table`
+    computes it.)"""
+    axes = list(axes)
+    if len(axes) == 0:
+        return plot_cell_bars(cells, value, label=label, lo=lo, hi=hi, title=title, path=path)
+    refs = heatmap_kw.pop("refs", ())
+    if len(axes) == 1:
+        hl = heatmap_kw.get("hline")
+        return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title,
+                               path=path, hline=hl, hline_label=heatmap_kw.get("hline_label"),
+                               logy=heatmap_kw.get("scale") == "log", refs=refs)
+    heatmap_kw.pop("hline", None)
+    heatmap_kw.pop("hline_label", None)
+    return plot_cell_heatmap(cells, axes[0], axes[1], value, label=label, title=title,
+                             slice_by=axes[2] if len(axes) > 2 else None, path=path,
+                             **heatmap_kw)
+
+
+@_styled
+def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence: float = 0.95,
+                        title: str | None = None, path=None) -> Figure:
+    """Violation probability per grid cell: observed rate and its exact upper bound.
+
+    Heatmaps (2 axes; panels per third-axis value for 3) of the observed
+    rate ``k/n`` (annotated ``k/n``) beside the Clopper–Pearson upper limit
+    (annotated with its value).  One axis: the rate with its two-sided
+    interval as error bars and the upper limit as a dashed line.  Needs cell
+    columns ``k, n, p_hat, ci_lo, ci_hi, upper``.
+    """
+    axes = list(axes)
+    pct = f"{confidence:.0%}"
+    if len(axes) <= 1:
+        fig = Figure(figsize=(8.0, 4.8), layout="constrained")
+        ax = fig.subplots()
+        if len(axes) == 1 and len(cells):
+            sub = cells.sort_values(axes[0])
+            plot_cell_lines(sub, axes[0], "p_hat", label="violation probability",
+                            lo="ci_lo", hi="ci_hi", ax=ax)
+            ax.plot(_num(sub[axes[0]]), _num(sub["upper"]), "v--", color="tab:red",
+                    label=f"one-sided {pct} upper bound")
+            ax.legend(loc="best")
+            ax.set_ylim(-0.02, min(1.02, max(0.05, 1.15 * float(np.nanmax(_num(sub["ci_hi"]))))))
+        elif len(cells):
+            xs = np.arange(len(cells))
+            yv = _num(cells["p_hat"])
+            yerr = np.vstack([yv - _num(cells["ci_lo"]), _num(cells["ci_hi"]) - yv])
+            ax.bar(xs, yv, yerr=np.nan_to_num(yerr), capsize=4, alpha=0.8,
+                   label=f"observed (two-sided {pct} CI)")
+            ax.plot(xs, _num(cells["upper"]), "v", color="tab:red", ms=9,
+                    label=f"one-sided {pct} upper bound")
+            ax.set_xticks(xs, [str(c) for c in cells.get("cell", xs)])
+            ax.set_xlabel("cell")
+            ax.set_ylabel("violation probability")
+            ax.legend(loc="best")
+            ax.grid(alpha=0.3, axis="y")
+        else:
+            _empty(ax, "no engagements")
+        ax.set_title(title or "violation probability per cell")
+        return _finish(fig, path)
+    slice_by = axes[2] if len(axes) > 2 else None
+    nslice = 1 if slice_by is None else cells[slice_by].nunique()
+    fig = Figure(figsize=(11.5, 4.6 * nslice), layout="constrained")
+    grid = fig.subplots(nslice, 2, squeeze=False)
+    slices = [None] if slice_by is None else list(np.sort(cells[slice_by].unique()))
+    fin = np.concatenate([_num(cells["p_hat"]), _num(cells["upper"])])
+    fin = fin[np.isfinite(fin)]
+    vmax = max(float(fin.max()) if fin.size else 0.0, 1e-3)
+    norm = Normalize(0.0, vmax)
+    for row, s in zip(grid, slices):
+        sub = cells if s is None else cells[cells[slice_by] == s]
+        im = _heatmap_axes(row[0], sub, axes[0], axes[1], "p_hat", norm, "Reds",
+                           "{k:.0f}/{n:.0f}", ["k", "n"])
+        _heatmap_axes(row[1], sub, axes[0], axes[1], "upper", norm, "Reds",
+                      "≤{upper:.2g}", ["upper"])
+        suffix = "" if s is None else f"  ({axis_label(slice_by)} = {fmt_value(s)})"
+        row[0].set_title("observed violation rate k/n" + suffix, fontsize=11)
+        row[1].set_title(f"exact one-sided {pct} upper bound" + suffix, fontsize=11)
+    cb = fig.colorbar(im, ax=grid.ravel().tolist(), shrink=0.9)
+    cb.set_label("violation probability")
+    fig.suptitle(title or "violation probability per grid cell")
+    return _finish(fig, path)
+
+
+# -------------------------------------------------------------- distributions
+
+def finite_rows(df: pd.DataFrame) -> tuple[pd.DataFrame, int]:
+    """Rows whose state stayed finite (``nonfinite`` False), and how many were dropped.
+
+    A non-finite engagement's metrics froze at its last finite sample (often
+    astronomically large just before the blow-up), so distributions leave it out.
+    """
+    if "nonfinite" not in df or not len(df):
+        return df, 0
+    bad = df["nonfinite"].astype(bool).to_numpy()
+    return df[~bad], int(bad.sum())
+
+
+def _dropped_note(n: int) -> str:
+    return f" ({n} non-finite engagement{'s' if n != 1 else ''} left out)" if n else ""
+
+
+def _bounds_of(df: pd.DataFrame, a=None, b=None):
+    """(a, b, normalized): scalar bounds if constant, else normalize ε by them."""
+    a = a if a is not None else (_scalar_or_none(df["a"]) if "a" in df else None)
+    b = b if b is not None else (_scalar_or_none(df["b"]) if "b" in df else None)
+    normalized = (a is None or b is None) and "a" in df and "b" in df
+    return a, b, normalized
+
+
+@_styled
+def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = None,
+                  title: str | None = None, path=None) -> Figure:
+    """Empirical CDFs of ``eps_min`` and ``eps_max`` with −a and b marked.
+
+    If the bounds differ between engagements (a swept bound) ε_min is shown
+    as ε_min/a and ε_max as ε_max/b, with the bounds at −1 and +1.
+    """
+    from jaxguide.analysis.stats import ecdf
+
+    fig = Figure(figsize=(10.5, 4.4), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    a, b, normalized = _bounds_of(df, a, b)
+    df, dropped = finite_rows(df)
+    if not len(df):
+        _empty(ax1, "no engagements")
+        _empty(ax2, "no engagements")
+        return _finish(fig, path)
+    lo, hi = _num(df["eps_min"]), _num(df["eps_max"])
+    if normalized:
+        lo, hi = lo / _num(df["a"]), hi / _num(df["b"])
+        a_mark, b_mark, unit = 1.0, 1.0, ""
+    else:
+        a_mark, b_mark, unit = a, b, " (m)"
+    panels = ((ax1, lo, r"$\epsilon_{min}$" + ("/a" if normalized else ""),
+               None if a_mark is None else -a_mark, "−a", "tab:red"),
+              (ax2, hi, r"$\epsilon_{max}$" + ("/b" if normalized else ""), b_mark, "b", "k"))
+    for ax, vals, name, mark, mark_name, colour in panels:
+        x, F = ecdf(vals)
+        nbad = int(np.sum(~np.isfinite(vals)))
+        if x.size:
+            ax.step(np.concatenate([[x[0]], x]), np.concatenate([[0.0], F]), where="post",
+                    color="tab:blue", lw=1.5, label=f"ECDF (n = {x.size})")
+        else:
+            _empty(ax, "no finite values")
+        if mark is not None:
+            ax.axvline(mark, color=colour, ls="--", lw=1.3,
+                       label=f"{mark_name} = {mark:g}" + ("" if normalized else " m"))
+        ax.set_xlabel(name + unit)
+        ax.set_ylabel("fraction of engagements ≤ x")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best")
+        ax.set_title(f"{name}" + (f" ({nbad} non-finite left out)" if nbad else ""))
+    fig.suptitle((title or "extremes of the range error ε over each engagement") + _dropped_note(dropped))
+    return _finish(fig, path)
+
+
+@_styled
+def plot_margin_hist(df: pd.DataFrame, bins: int = 40, title: str | None = None,
+                     path=None) -> Figure:
+    """Histogram of ``margin_min`` = min over time of min(b − ε, ε + a); ≤ 0 is a violation."""
+    fig = Figure(figsize=(7.5, 4.4), layout="constrained")
+    ax = fig.subplots()
+    df, dropped = finite_rows(df)
+    v = _num(df["margin_min"]) if len(df) else np.array([])
+    fin = v[np.isfinite(v)]
+    if not fin.size:
+        _empty(ax, "no finite margin_min")
+        return _finish(fig, path)
+    lo, hi = float(fin.min()), float(fin.max())
+    if hi - lo < 1e-9:
+        lo, hi = lo - 0.5, hi + 0.5
+    edges = np.linspace(min(lo, 0.0) if lo < 0 else lo, hi, bins + 1)
+    ok, bad = fin[fin > 0], fin[fin <= 0]
+    ax.hist(ok, bins=edges, color="tab:blue", alpha=0.85, label=f"safe ({ok.size})")
+    if bad.size:
+        ax.hist(bad, bins=edges, color="tab:red", alpha=0.85, label=f"violated ({bad.size})")
+    if lo <= 0 <= hi or bad.size:
+        ax.axvline(0.0, color="tab:red", ls="--", lw=1.2, label="boundary (margin 0)")
+    ax.set_yscale("log")
+    ax.set_xlabel("worst margin to the safe-set boundary, min(b − ε, ε + a) (m)")
+    ax.set_ylabel("engagements")
+    ax.set_title((title or "distribution of the worst margin") + _dropped_note(dropped + int(v.size - fin.size)))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    return _finish(fig, path)
+
+
+@_styled
+def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
+        ("ss_bound_printed", "printed bound"), ("ss_bound_corrected", "corrected bound")),
+        title: str | None = None, floor: float | None = None, path=None) -> Figure:
+    """Measured ``eps_ss`` against the predicted steady-state bound (log–log) with y = x.
+
+    Points above the diagonal break the bound.  Zero or negative values
+    (e.g. a bound of 0 when Δ = 0) cannot sit on a log axis: they are drawn
+    at ``floor`` (default: half the smallest positive value) with a hollow
+    marker and counted in the legend.  Non-finite engagements are left out;
+    an undefined (NaN) bound leaves the point out of that series.
+    """
+    fig = Figure(figsize=(6.8, 6.0), layout="constrained")
+    ax = fig.subplots()
+    df, dropped = finite_rows(df)
+    present = [(c, lab) for c, lab in bound_cols if c in df]
+    if not len(df) or "eps_ss" not in df or not present:
+        _empty(ax, "no eps_ss / bound columns")
+        return _finish(fig, path)
+    y = _num(df["eps_ss"])
+    if floor is None:
+        pos = [y[y > 0]] + [_num(df[c])[_num(df[c]) > 0] for c, _ in present]
+        pos = np.concatenate(pos)
+        floor = float(pos.min()) / 2 if pos.size else 1e-4
+    allv = [y]
+    markers = ("o", "s", "^")
+    colours = ("tab:blue", "tab:orange", "tab:green")
+    for (col, lab), mk, colour in zip(present, markers, colours):
+        x = _num(df[col])
+        ok = np.isfinite(x) & np.isfinite(y)
+        xc, yc = np.maximum(x[ok], floor), np.maximum(y[ok], floor)
+        at_floor = (x[ok] <= floor) | (y[ok] <= floor)
+        holds = y[ok] <= x[ok]
+        frac = holds.mean() if ok.any() else math.nan
+        ax.scatter(xc[~at_floor], yc[~at_floor], s=10, marker=mk, color=colour, alpha=0.5,
+                   label=f"{lab}: holds in {frac:.1%} of {ok.sum()}")
+        if at_floor.any():
+            ax.scatter(xc[at_floor], yc[at_floor], s=22, marker=mk, facecolor="none",
+                       edgecolor=colour, label=f"{lab}: {at_floor.sum()} at floor {floor:.2g} m (value ≤ 0)")
+        allv.append(xc)
+    fin = np.concatenate([np.maximum(v[np.isfinite(v)], floor) for v in allv])
+    lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (floor, 1.0)
+    lo, hi = lo / 2, hi * 2
+    ax.plot([lo, hi], [lo, hi], "k--", lw=1.0, label="y = x (bound met with equality)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_xlabel("predicted steady-state bound (m)")
+    ax.set_ylabel(r"measured $\epsilon_{ss}$ = mean $|\epsilon|$ over the last window (m)")
+    ax.set_title((title or "steady-state error vs the predicted bound") + ("\n" if dropped else "")
+                 + _dropped_note(dropped).strip())
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="upper left", fontsize=9)
+    return _finish(fig, path)
+
+
+# -------------------------------------------------------------- worst cases, Pareto
+
+@_styled
+def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None, b: float | None,
+                       title: str | None = None, path=None) -> Figure:
+    """ε(t) of several engagements in one panel, with −a and b (the worst cases).
+
+    Args:
+        runs: ``(label, trajectory table)`` pairs (columns ``t, eps``; see
+            :func:`jaxguide.sim.trajectory.to_frame`).
+    """
+    fig = Figure(figsize=(9.0, 5.0), layout="constrained")
+    ax = fig.subplots()
+    if not runs:
+        _empty(ax, "no engagements")
+        return _finish(fig, path)
+    cmap = mpl.colormaps["tab10"]
+    lo_all, hi_all = [], []
+    for i, (lab, tr) in enumerate(runs):
+        t, e = _num(tr["t"]), _num(tr["eps"])
+        ax.plot(t, e, lw=1.1, color=cmap(i % 10), label=lab)
+        if np.isfinite(e).any():
+            lo_all.append(np.nanmin(e))
+            hi_all.append(np.nanmax(e))
+    if b is not None:
+        ax.axhline(b, color="k", ls="--", lw=1.2, label=f"$b$ = {b:g} m")
+    if a is not None:
+        ax.axhline(-a, color="tab:red", ls="--", lw=1.2, label=f"$-a$ = {-a:g} m")
+    ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
+    if lo_all:
+        span = 3.0 * max(a or 0.0, b or 0.0, 1.0)
+        lo = max(min(min(lo_all), -(a or 0.0)), -span)
+        hi = min(max(max(hi_all), b or 0.0), span)
+        pad = 0.08 * (hi - lo if hi > lo else 1.0)
+        ax.set_ylim(lo - pad, hi + pad)
+        if min(lo_all) < -span or max(hi_all) > span:
+            ax.text(0.01, 0.02, f"y clipped to ±{span:g} m (diverging runs)", transform=ax.transAxes,
+                    fontsize=9, color="0.3")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(r"$\epsilon = r - r_d$ (m)")
+    ax.set_title(title or "range error of the worst engagements")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=9, ncols=2)
+    return _finish(fig, path)
+
+
+@_styled
+def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_label: str,
+                label_col: str = "cell", logx: bool = False, title: str | None = None,
+                path=None) -> Figure:
+    """Cells in a two-objective plane with the Pareto set (over all objectives) highlighted."""
+    fig = Figure(figsize=(7.5, 5.4), layout="constrained")
+    ax = fig.subplots()
+    if not len(cells):
+        _empty(ax, "no cells")
+        return _finish(fig, path)
+    mask = np.asarray(mask, bool)
+    xv, yv = _num(cells[x]), _num(cells[y])
+    ax.scatter(xv[~mask], yv[~mask], s=30, color="0.6", label="dominated cells")
+    ax.scatter(xv[mask], yv[mask], s=70, color="tab:red", edgecolor="k", zorder=3,
+               label="Pareto set (all objectives)")
+    for xi, yi, lab in zip(xv[mask], yv[mask], cells[label_col].to_numpy()[mask]):
+        if np.isfinite(xi) and np.isfinite(yi):
+            ax.annotate(str(lab), (xi, yi), textcoords="offset points", xytext=(5, 5), fontsize=9)
+    if logx and np.nanmin(xv) > 0:
+        ax.set_xscale("log")
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(y_label)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(title or "gain recommendation: Pareto set of grid cells")
+    return _finish(fig, path)

@@ -1,0 +1,87 @@
+"""``jaxguide report RUN_DIR``: statistical safety report of a sweep run.
+
+Writes ``report.html`` (self-contained: images embedded, opens offline),
+``report.md`` with its PNGs in ``figures/``, and ``summary.json`` into
+``--out`` (default ``RUN_DIR/report``).  See :mod:`jaxguide.analysis.report`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from jaxguide.sim.validation import InputError
+
+
+def _positive_int(flag: str, v: int, allow_zero: bool = True) -> int:
+    if v < 0 or (v == 0 and not allow_zero):
+        raise InputError(f"{flag}: {v} is out of range; allowed: {'>= 0' if allow_zero else '>= 1'}")
+    return int(v)
+
+
+def cmd_report(args) -> int:
+    from pathlib import Path
+
+    from jaxguide.analysis import report
+
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise InputError(f"RUN_DIR: {str(run_dir)!r} is not a directory; allowed: a directory "
+                         "written by 'jaxguide sweep'")
+    worst = _positive_int("--worst", args.worst)
+    holdout = _positive_int("--holdout", args.holdout)
+    conv = _positive_int("--conv-samples", args.conv_samples)
+    if not (0.0 < args.confidence < 1.0):
+        raise InputError(f"--confidence: {args.confidence:g} is out of range; allowed: 0 < c < 1")
+    if not (0.0 < args.target_p < 1.0) or math.isnan(args.target_p):
+        raise InputError(f"--target-p: {args.target_p:g} is out of range; allowed: 0 < p < 1")
+    if not (args.conv_tol > 0):
+        raise InputError(f"--conv-tol: {args.conv_tol:g} is out of range; allowed: > 0")
+    summary = report.build_report(run_dir, args.out, worst=worst, holdout=holdout,
+                                  confidence=args.confidence, target_p=args.target_p,
+                                  conv_samples=conv, conv_tol=args.conv_tol,
+                                  holdout_cells=max(1, args.holdout_cells),
+                                  holdout_seed=args.holdout_seed, rerun=not args.no_rerun,
+                                  sensitivities=not args.no_sensitivities)
+    o = summary["overall"]
+    print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
+          f"{args.confidence:.0%} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
+          f"{o['upper']:.3g}; recommended cells {summary['recommendation']['recommended_cells']} "
+          f"-> {summary['files']['html']}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "report", help="statistical safety report (HTML, Markdown, JSON) of a sweep run",
+        description="Read RUN_DIR (study.toml, meta.json, results.parquet written by "
+                    "'jaxguide sweep') and write report.html (self-contained), report.md with "
+                    "figures/ and summary.json.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="directory written by 'jaxguide sweep'")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output directory (default RUN_DIR/report)")
+    p.add_argument("--worst", type=int, default=5, metavar="N",
+                   help="tabulate and re-simulate the N engagements with the smallest margin "
+                        "(default 5)")
+    p.add_argument("--holdout", type=int, default=0, metavar="N",
+                   help="run N fresh samples (new seed) for the recommended cells and report "
+                        "their intervals separately (default 0: none)")
+    p.add_argument("--holdout-cells", type=int, default=3, metavar="M",
+                   help="how many of the ranked recommended cells the hold-out re-runs (default 3)")
+    p.add_argument("--holdout-seed", type=int, default=None, metavar="S",
+                   help="seed of the hold-out samples (default: the run's seed + 1)")
+    p.add_argument("--confidence", type=float, default=0.95, metavar="C",
+                   help="confidence level of all intervals (default 0.95)")
+    p.add_argument("--target-p", type=float, default=1e-3, metavar="P",
+                   help="violation probability to certify with zero failures (default 1e-3)")
+    p.add_argument("--conv-samples", type=int, default=8, metavar="M",
+                   help="engagements per cell re-simulated for the convergence time "
+                        "(default 8; 0 = leave it out)")
+    p.add_argument("--conv-tol", type=float, default=0.1, metavar="F",
+                   help="settling band of the convergence time, fraction of min(a, b) "
+                        "(default 0.1)")
+    p.add_argument("--no-rerun", action="store_true",
+                   help="no re-simulation (no trajectories, no convergence time)")
+    p.add_argument("--no-sensitivities", action="store_true",
+                   help="leave out the gain sensitivities (reverse-mode derivatives of "
+                        "margin_min and eps_ss of one engagement of the recommended cell)")
+    p.set_defaults(func=cmd_report)

@@ -1,0 +1,162 @@
+"""``jaxguide sweep`` and ``jaxguide rerun``: Monte Carlo studies from the command line.
+
+sweep STUDY.toml --out DIR [--chunk N] [--resume] [--samples N] [--devices N] [--x64]
+      [--scheduler tcp://HOST:PORT]
+    Validate the whole study, expand it into its engagement table and run it
+    in fixed-shape chunks (one compile), writing DIR/chunks/*.parquet as it
+    goes and DIR/results.parquet, DIR/meta.json, DIR/study.toml.  A progress
+    line on stderr between chunks; a summary on stdout at the end.
+    ``--resume`` continues an interrupted run (even after kill -9),
+    computing only the missing chunks.  Chunks are split over every local
+    device (``--devices N``: the first N; on a CPU, one host device per core
+    by default); ``--scheduler`` spreads them over a Dask distributed cluster
+    instead (one task per missing chunk, same files, same resume).
+
+rerun DIR --id N --out DIR2
+    Re-simulate one engagement with its full trajectory: DIR2/trajectory.parquet,
+    metrics.json (with the comparison against the stored row) and the three
+    figures.  Exits 1 if the metrics differ beyond the documented tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+from jaxguide.sim.validation import InputError
+
+
+def _configure_devices(n: int | None) -> None:
+    """One host device per core (XLA's CPU client runs a fused loop on one thread).
+
+    Must run before JAX starts its backend; silently a no-op afterwards.
+    """
+    import jax
+
+    n = int(n or os.cpu_count() or 1)
+    if n < 1:
+        raise InputError(f"--devices: {n} is out of range; allowed: >= 1")
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except Exception:
+        pass
+
+
+def _fmt_s(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else (
+        f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
+
+
+class _ProgressLine:
+    def __init__(self, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.last = 0.0
+
+    def __call__(self, p) -> None:
+        now = time.monotonic()
+        final = p.done >= p.total
+        if not self.tty and not final and now - self.last < 2.0:
+            return
+        self.last = now
+        line = (f"sweep: {p.done}/{p.total} engagements ({100.0 * p.done / p.total:.1f}%), "
+                f"{p.rate:.1f} eng/s, ETA {_fmt_s(p.eta_s)}")
+        if self.tty:
+            self.stream.write("\r" + line.ljust(78) + ("\n" if final else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def cmd_sweep(args) -> int:
+    _configure_devices(args.devices)
+    from jaxguide.study import studies
+    from jaxguide.study import sweep
+
+    st = studies.load_study(args.study, samples=args.samples)
+    plan = studies.expand(st)
+    print(f"sweep: {st.name}: {st.n_cells} cells x {st.samples} samples = {len(plan.table)} "
+          f"engagements, {plan.config.n_steps} steps of {plan.config.dt:g} s", file=sys.stderr)
+    t0 = time.perf_counter()
+    df = sweep.run_plan(plan, out=args.out, chunk=args.chunk, resume=args.resume,
+                        progress=_ProgressLine(), devices=args.devices,
+                        scheduler=getattr(args, "scheduler", None))
+    wall = time.perf_counter() - t0
+    run = df.attrs.get("run", {})
+    print(sweep.format_summary(sweep.summarize(df)))
+    rate = run.get("engagement_steps_per_s")
+    print(f"wall time:          {wall:.1f} s"
+          + (f" ({run['engagements_per_s']:.1f} eng/s, {rate:.3g} engagement-steps/s, "
+             f"{run['chunks_computed']} chunks computed)" if rate else " (nothing to compute)"))
+    print(f"results:            {os.path.join(args.out, 'results.parquet')}")
+    return 0
+
+
+def cmd_rerun(args) -> int:
+    from jaxguide.analysis import rerun
+
+    doc = rerun.rerun_sweep_engagement(args.run_dir, args.id, args.out, figures=not args.no_figures)
+    cmp = doc["comparison"]
+    print(f"rerun: engagement {args.id} ({doc['status']}) -> {args.out}")
+    if cmp["equal"] == "bitwise":
+        print("metrics: bitwise equal to the stored row")
+    else:
+        worst = {k: v for k, v in cmp["metrics"].items() if not v["bitwise"]}
+        print(f"metrics: {cmp['equal']} (rtol {cmp['rtol']:g}, atol {cmp['atol']:g}); differing: "
+              + ", ".join(f"{k} (|d| = {v.get('abs_diff', '?')}, {v.get('ulp_diff')} ulp)"
+                          for k, v in worst.items()))
+    return 1 if cmp["equal"] == "mismatch" else 0
+
+
+def _positive_int(flag):
+    def conv(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise InputError(f"{flag}: {s!r} is not an integer") from None
+        if v < 1:
+            raise InputError(f"{flag}: {v} is out of range; allowed: >= 1")
+        return v
+    return conv
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sweep", help="run a Monte Carlo study file",
+                              description=__doc__.split("\n\n")[1])
+    p.add_argument("study", help="study TOML file (see studies/)")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="engagements per compiled chunk (default: the study's chunk, else 256)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--samples", type=int, default=None, help="override samples per grid cell")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices to split chunks over (default: all local devices; on a CPU "
+                        "one host device per core)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run the chunks on this Dask distributed scheduler's workers "
+                        "(pip install 'jaxguide[dask]')")
+    p.add_argument("--x64", action="store_true", help="float64 (set before JAX starts)")
+    p.set_defaults(func=_checked(cmd_sweep))
+
+    r = subparsers.add_parser("rerun", help="re-simulate one engagement of a sweep with its trajectory")
+    r.add_argument("run_dir", help="a run directory written by 'jaxguide sweep'")
+    r.add_argument("--id", type=int, required=True, help="engagement id")
+    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--no-figures", action="store_true", help="skip the PNGs")
+    r.add_argument("--x64", action="store_true", help="float64 (must match the sweep)")
+    r.set_defaults(func=_checked(cmd_rerun))
+
+
+def _checked(fn):
+    def run(args):
+        for flag in ("chunk", "samples", "devices"):
+            v = getattr(args, flag, None)
+            if v is not None and v < 1:
+                raise InputError(f"--{flag}: {v} is out of range; allowed: >= 1")
+        return fn(args)
+    return run

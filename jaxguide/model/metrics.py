@@ -1,0 +1,123 @@
+"""Streaming per-engagement metrics, accumulated in the scan carry.
+
+Memory is O(1) in simulated time.  The names are an interface reused by the
+sweep tables and reports:
+
+eps_min, eps_max, eps_final, eps_ss (mean |ε| over the last ``ss_fraction``
+of the run), violated (ε left (−a, b) at any sample), t_violation (first such
+time, NaN if none), margin_min (min over time of min(b − ε, ε + a)), r_min,
+v_err_final (V_P − V_d at the end), a_r_peak, a_gamma_peak, a_chi_peak
+(peak |command| flown), effort (∫ J dt of the allocation cost), nonfinite
+(the state became NaN/Inf; accumulators then freeze at their last finite value).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxguide.model.guidance import Command
+from jaxguide.model.params import Bounds
+
+METRIC_NAMES = ("eps_min", "eps_max", "eps_final", "eps_ss", "violated", "t_violation",
+                "margin_min", "r_min", "v_err_final", "a_r_peak", "a_gamma_peak",
+                "a_chi_peak", "effort", "nonfinite")
+
+
+class Accumulator(NamedTuple):
+    eps_min: jnp.ndarray
+    eps_max: jnp.ndarray
+    margin_min: jnp.ndarray
+    r_min: jnp.ndarray
+    violated: jnp.ndarray
+    t_violation: jnp.ndarray
+    ss_sum: jnp.ndarray
+    ss_count: jnp.ndarray
+    a_r_peak: jnp.ndarray
+    a_gamma_peak: jnp.ndarray
+    a_chi_peak: jnp.ndarray
+    effort: jnp.ndarray
+    nonfinite: jnp.ndarray
+    eps_last: jnp.ndarray
+    v_err_last: jnp.ndarray
+
+
+def init(r, bounds: Bounds, v_err) -> Accumulator:
+    """Accumulator holding the t = 0 sample."""
+    eps = r - bounds.r_d
+    zero = jnp.zeros_like(eps)
+    out = _outside(eps, bounds)
+    return Accumulator(eps, eps, jnp.minimum(bounds.b - eps, eps + bounds.a), r, out,
+                       jnp.where(out, zero, jnp.nan), zero, jnp.zeros(jnp.shape(eps), jnp.int32),
+                       zero, zero, zero, zero, ~jnp.isfinite(eps), eps, v_err)
+
+
+def _outside(eps, bounds: Bounds):
+    return (eps <= -bounds.a) | (eps >= bounds.b)
+
+
+def update(acc: Accumulator, t, r, v_err, cmd: Command, bounds: Bounds, dt,
+           in_ss_window, active=True) -> Accumulator:
+    """Fold in the sample at time t (state after a step flown with ``cmd``).
+
+    ``active`` masks padding steps of a decimated scan.  Once the state is
+    non-finite the accumulators stop changing (they keep the last finite
+    values) and ``nonfinite`` is set.
+    """
+    eps = r - bounds.r_d
+    finite = jnp.isfinite(eps) & jnp.isfinite(v_err) & jnp.isfinite(cmd.J)
+    go = active & finite & ~acc.nonfinite
+    out = _outside(eps, bounds)
+    first = go & out & ~acc.violated
+
+    def upd(old, new):
+        return jnp.where(go, new, old)
+
+    return Accumulator(
+        eps_min=upd(acc.eps_min, jnp.minimum(acc.eps_min, eps)),
+        eps_max=upd(acc.eps_max, jnp.maximum(acc.eps_max, eps)),
+        margin_min=upd(acc.margin_min, jnp.minimum(acc.margin_min,
+                                                   jnp.minimum(bounds.b - eps, eps + bounds.a))),
+        r_min=upd(acc.r_min, jnp.minimum(acc.r_min, r)),
+        violated=acc.violated | (go & out),
+        t_violation=jnp.where(first, t, acc.t_violation),
+        ss_sum=upd(acc.ss_sum, acc.ss_sum + jnp.where(in_ss_window, jnp.abs(eps), 0.0)),
+        ss_count=acc.ss_count + (go & in_ss_window).astype(jnp.int32),
+        a_r_peak=upd(acc.a_r_peak, jnp.maximum(acc.a_r_peak, jnp.abs(cmd.a_r))),
+        a_gamma_peak=upd(acc.a_gamma_peak, jnp.maximum(acc.a_gamma_peak, jnp.abs(cmd.a_gamma))),
+        a_chi_peak=upd(acc.a_chi_peak, jnp.maximum(acc.a_chi_peak, jnp.abs(cmd.a_chi))),
+        effort=upd(acc.effort, acc.effort + cmd.J * dt),
+        nonfinite=acc.nonfinite | (active & ~finite),
+        eps_last=upd(acc.eps_last, eps),
+        v_err_last=upd(acc.v_err_last, v_err),
+    )
+
+
+def finalize(acc: Accumulator) -> dict:
+    """The metric dict (names in :data:`METRIC_NAMES`)."""
+    return dict(
+        eps_min=acc.eps_min, eps_max=acc.eps_max, eps_final=acc.eps_last,
+        eps_ss=acc.ss_sum / jnp.maximum(acc.ss_count, 1).astype(acc.ss_sum.dtype),
+        violated=acc.violated, t_violation=acc.t_violation, margin_min=acc.margin_min,
+        r_min=acc.r_min, v_err_final=acc.v_err_last, a_r_peak=acc.a_r_peak,
+        a_gamma_peak=acc.a_gamma_peak, a_chi_peak=acc.a_chi_peak, effort=acc.effort,
+        nonfinite=acc.nonfinite,
+    )
+
+
+def failed(m):
+    """The one failure definition: ε left (−a, b) (``violated``) or the state became non-finite.
+
+    ``m`` is anything indexable by metric name: a metric dict of arrays, a
+    results table (missing values count as failed: an engagement with no
+    verdict is not a success).  Every count of failures in jaxguide is a sum
+    of this mask.
+    """
+    def flag(name):
+        v = np.asarray(m[name])
+        return np.where(np.isnan(v.astype(float)), True, v.astype(bool)) if v.dtype.kind == "f" or v.dtype == object \
+            else v.astype(bool)
+    return flag("violated") | flag("nonfinite")
+

@@ -1,0 +1,1 @@
+"""Simulation: counter-based draws, the step kit, higher-fidelity plants, simulators, trajectories, input validation, the benchmark workload."""
