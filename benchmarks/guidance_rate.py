@@ -29,9 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from jaxguide.sim import simulate as integrate
-from jaxguide.sim import hifi as plants_hifi
 from jaxguide.model import scenarios
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim.sitl import sitl_scenario
 from jaxguide.model.params import Gains, Limits, PlantSpec, SimConfig
 
 OUT = Path(__file__).parent / "results"
@@ -84,7 +84,7 @@ def dominant_period(t, x):
 
 
 def sitl_table():
-    plist = [plants_hifi.sitl_scenario(n, dt=DT) for n in scenarios.SCENARIOS]
+    plist = [sitl_scenario(n, dt=DT) for n in scenarios.SCENARIOS]
     m, traj = run(plist, "quadrotor")
     t = traj["t"][0]
     r_d = [float(p.bounds.r_d) for p in plist]
@@ -119,7 +119,7 @@ def sitl_ensemble(n=32, jitter_deg=0.5):
     rows = []
     plist, meta = [], []
     for name in scenarios.SCENARIOS:
-        base = plants_hifi.sitl_scenario(name, dt=DT)
+        base = sitl_scenario(name, dt=DT)
         for j in range(n):
             dg, dc = np.deg2rad(rng.uniform(-jitter_deg, jitter_deg, 2))
             ic = dataclasses.replace(base.init, gamma_P0=base.init.gamma_P0 + dg,
@@ -152,7 +152,7 @@ def sensors_table():
     for sens, spec in cases:
         cfg = SimConfig.from_duration(TF, DT, plant="quadrotor", sensors=sens,
                                       delay_max=1 if sens == "filtered" else 0)
-        plist = [plants_hifi.sitl_scenario(n, dt=DT, spec=spec) for n in scenarios.SCENARIOS]
+        plist = [sitl_scenario(n, dt=DT, spec=spec) for n in scenarios.SCENARIOS]
         m, _ = integrate.simulate_batch(jax.random.split(jax.random.PRNGKey(0), 3), _stack(plist), cfg)
         for i, n in enumerate(scenarios.SCENARIOS):
             rows.append(dict(sensors=sens, noise=float(spec.noise_r) > 0, delay_periods=int(spec.delay),

@@ -13,10 +13,14 @@ from typing import Mapping
 import numpy as np
 import pandas as pd
 
-from jaxguide.study import studies
-
-from jaxguide.study import sweep
-from jaxguide.study.sweep import load_results, rerun, summarize  # noqa: F401  (re-exported)
+from jaxguide.analysis.cells import attach_axes, cell_table
+from jaxguide.analysis.rerun import rerun_sweep_engagement as rerun  # noqa: F401  (re-exported)
+from jaxguide.analysis.stats import upper_bound
+from jaxguide.study.parse import load_study
+from jaxguide.study.rundir import load_results  # noqa: F401  (re-exported)
+from jaxguide.study.runner import run_plan
+from jaxguide.study.runner import summarize  # noqa: F401  (re-exported)
+from jaxguide.study.table import expand
 
 
 def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
@@ -33,7 +37,7 @@ def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
             else 256).
         samples: override of the study's ``samples`` per grid cell.
         resume: continue an interrupted run in ``out``.
-        progress: callback receiving a :class:`jaxguide.study.sweep.Progress` per chunk.
+        progress: callback receiving a :class:`jaxguide.study.runner.Progress` per chunk.
         devices: devices to split each chunk over (default: all local devices;
             an int n: the first n).
         scheduler: a Dask distributed scheduler address (``tcp://HOST:PORT``) or
@@ -43,10 +47,9 @@ def run_study(study: Mapping | str | Path, out=None, chunk: int | None = None,
     Raises:
         jaxguide.sim.validation.InputError: an invalid study (naming the key).
     """
-    st = studies.load_study(study, samples=samples)
-    plan = studies.expand(st)
-    return sweep.run_plan(plan, out=out, chunk=chunk, resume=resume, progress=progress,
-                          devices=devices, scheduler=scheduler)
+    plan = expand(load_study(study, samples=samples))
+    return run_plan(plan, out=out, chunk=chunk, resume=resume, progress=progress,
+                    devices=devices, scheduler=scheduler)
 
 
 def _grid_columns(df: pd.DataFrame) -> list[str]:
@@ -56,42 +59,45 @@ def _grid_columns(df: pd.DataFrame) -> list[str]:
     return [c for c in cols if c in df.columns]
 
 
+def _finite_mean(col: str):
+    """Mean of ``col`` over a cell's engagements whose state stayed finite."""
+    return lambda sub: float(sub.loc[~sub["nonfinite"].astype(bool), col].mean())
+
+
 def grid_view(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per grid cell of a results table.
+    """One row per grid cell of a results table (:func:`jaxguide.analysis.cells.cell_table`).
 
     Columns: ``cell``, the grid values (named without the ``grid.`` prefix),
-    ``n``, ``violations``, ``violation_rate``, ``violation_rate_ucb95``
-    (exact one-sided 95 % Clopper–Pearson upper bound), ``nonfinite``,
-    ``worst_margin_min`` (over finite engagements; −inf when the cell has a
-    non-finite one, which is a failure whose margin is unknown),
-    ``eps_ss_median``, ``eps_ss_p95``, ``effort_mean`` (finite engagements),
-    ``ss_bound_holds_rate``, ``ss_bound_corrected_holds_rate``.
+    ``n``, ``violations`` (engagements that left the safe set),
+    ``violation_rate``, ``violation_rate_ucb95`` (its exact one-sided 95 %
+    Clopper–Pearson upper bound), ``nonfinite``, ``failures`` and
+    ``failure_rate`` (violated or non-finite, :func:`jaxguide.model.metrics.failed`:
+    what the report counts), ``worst_margin_min`` (over finite engagements;
+    −inf when the cell has a non-finite one, which is a failure whose margin is
+    unknown), ``eps_ss_median``, ``eps_ss_p95``, ``effort_mean`` (finite
+    engagements), ``ss_bound_holds_rate``, ``ss_bound_corrected_holds_rate``
+    (over all engagements; a non-finite one does not hold).
     """
-    from jaxguide.analysis.stats import upper_bound
-
     gcols = _grid_columns(df)
-    status = df["status"].astype(str)
-    work = df.assign(_viol=(status == "violated"), _nonf=(status == "nonfinite"),
-                     _margin=df["margin_min"].where(status != "nonfinite"),
-                     _eps=df["eps_ss"].where(status != "nonfinite"),
-                     _effort=df["effort"].where(status != "nonfinite"))
-    g = work.groupby("cell", sort=True)
-    out = pd.DataFrame({"cell": np.asarray(list(g.groups.keys()), dtype=np.int64)})
-    if gcols:
-        first = g[gcols].first().reset_index(drop=True)
-        first.columns = [c[len("grid."):] for c in gcols]
-        out = pd.concat([out, first], axis=1)
-    n = g.size().to_numpy()
-    k = g["_viol"].sum().to_numpy().astype(np.int64)
+    extra = {"effort_mean": _finite_mean("effort"),
+             "ss_bound_holds_rate": lambda sub: float(sub["ss_bound_holds"].mean()),
+             "ss_bound_corrected_holds_rate": lambda sub: float(sub["ss_bound_corrected_holds"].mean())}
+    cells = attach_axes(cell_table(df, confidence=0.95, extra=extra), df, gcols)
+    out = pd.DataFrame({"cell": cells["cell"].to_numpy(dtype=np.int64)})
+    for c in gcols:
+        out[c[len("grid."):]] = cells[c].to_numpy()
+    n = cells["n"].to_numpy()
+    viol = cells["n_violated"].to_numpy().astype(np.int64)
     out["n"] = n
-    out["violations"] = k
-    out["violation_rate"] = k / n
-    out["violation_rate_ucb95"] = upper_bound(k, n, 0.95)
-    out["nonfinite"] = g["_nonf"].sum().to_numpy().astype(np.int64)
-    out["worst_margin_min"] = np.where(out["nonfinite"] > 0, -np.inf, g["_margin"].min().to_numpy())
-    out["eps_ss_median"] = g["_eps"].median().to_numpy()
-    out["eps_ss_p95"] = g["_eps"].quantile(0.95).to_numpy()
-    out["effort_mean"] = g["_effort"].mean().to_numpy()
-    out["ss_bound_holds_rate"] = g["ss_bound_holds"].mean().to_numpy()
-    out["ss_bound_corrected_holds_rate"] = g["ss_bound_corrected_holds"].mean().to_numpy()
+    out["violations"] = viol
+    out["violation_rate"] = viol / n
+    out["violation_rate_ucb95"] = upper_bound(viol, n, 0.95)
+    out["nonfinite"] = cells["n_nonfinite"].to_numpy().astype(np.int64)
+    for col, src in (("worst_margin_min", "margin_worst"), ("eps_ss_median", "eps_ss_median"),
+                     ("eps_ss_p95", "eps_ss_p95"), ("effort_mean", "effort_mean"),
+                     ("ss_bound_holds_rate", "ss_bound_holds_rate"),
+                     ("ss_bound_corrected_holds_rate", "ss_bound_corrected_holds_rate")):
+        out[col] = cells[src].to_numpy(dtype=float)
+    out["failures"] = cells["k"].to_numpy().astype(np.int64)
+    out["failure_rate"] = out["failures"] / n
     return out

@@ -39,10 +39,10 @@ The six runs of the paper — stationary (ST), constant-velocity (CVT) and maneu
 target, each on the pure kinematics (P-Kinematic) and with the disturbance
 d(t) = 1·sin(t) m/s² (P-Uncertain) — with `jaxguide.model.scenarios`, `trajectory.run_single`
 and the paper-style figures of `jaxguide.analysis.plots`; then the errata
-(`/work/shared/paper/ERRATA.md`) demonstrated: the barrier term **as printed** in eq. (ctrl)
+(`docs/errata.md`) demonstrated: the barrier term **as printed** in eq. (ctrl)
 against the **corrected** one the proof of Theorem 2 needs.
 
-Reading choices (ERRATA.md): r(0) = √288 = 16.97 m, γ_P = χ_P = 10° relative to the LOS,
+Reading choices (`docs/errata.md`): r(0) = √288 = 16.97 m, γ_P = χ_P = 10° relative to the LOS,
 K_v = 1 s⁻¹, 100 s, dt = 0.01 s (RK4), exact sign."""),
     ("code", SETUP.format(name="01_reproduce_paper")),
     ("code", '''\
@@ -54,8 +54,8 @@ from jaxguide.analysis import plots
 from jaxguide.model import scenarios
 from jaxguide.model import theory
 from jaxguide.sim import trajectory
-from jaxguide.cli.simulate import make_config
-from jaxguide.model.disturbances import PLANTS
+from jaxguide.analysis.reproduce import make_config
+from jaxguide.model.disturbances import DISTURBANCE_PRESETS
 
 TF = scenarios.PAPER_TF   # 100 s; single runs are cheap, so QUICK keeps it (one compile per law)
 DT = 0.01
@@ -71,7 +71,7 @@ def run(scenario, plant, law="corrected", tf=TF):
     ("code", '''\
 runs, rows = {}, []
 for sc in scenarios.SCENARIOS:
-    for plant in PLANTS:
+    for plant in DISTURBANCE_PRESETS:
         m, df, p = run(sc, plant)
         runs[sc, plant] = (df, p)
         rows.append(dict(scenario=sc, plant=LABEL[plant], **{k: m[k] for k in (
@@ -82,14 +82,14 @@ summary.round(4)'''),
     ("md", """\
 Safe set −a < ε < b with a = 5 m, b = 15 m: no run leaves it, and ε → 0 (the steady-state
 ε_ss is the mean |ε| over the last 20 % of the run).  The first command is a spike of order
-10³ m/s² (α ≈ −830 m/s at ε(0) ≈ 9 m, ERRATA "Numerics")."""),
+10³ m/s² (α ≈ −830 m/s at ε(0) ≈ 9 m, `docs/errata.md`, "Numerics")."""),
     ("md", "### Fig. 3 — trajectories"),
     ("code", '''\
 from matplotlib.figure import Figure
 
 fig = Figure(figsize=(16, 10), layout="constrained")
 for i, sc in enumerate(scenarios.SCENARIOS):
-    for j, plant in enumerate(PLANTS):
+    for j, plant in enumerate(DISTURBANCE_PRESETS):
         ax = fig.add_subplot(2, 3, 1 + i + 3 * j, projection="3d")
         plots.plot_trajectory_3d(runs[sc, plant][0], title=f"{sc} / {LABEL[plant]}", ax=ax)
 fig.savefig(OUT / "fig3_trajectories.png", dpi=90)
@@ -99,7 +99,7 @@ fig'''),
 fig = Figure(figsize=(16, 9), layout="constrained")
 grid = fig.subplots(2, 3, sharex=True)
 for i, sc in enumerate(scenarios.SCENARIOS):
-    for plant, style in zip(PLANTS, ("-", "--")):
+    for plant, style in zip(DISTURBANCE_PRESETS, ("-", "--")):
         df, p = runs[sc, plant]
         grid[0, i].plot(df.t, df.eps, style, lw=1.2, label=LABEL[plant])
         grid[1, i].plot(df.t, df.v_err, style, lw=1.2, label=LABEL[plant])
@@ -120,7 +120,7 @@ fig'''),
     ("code", '''\
 plots.plot_controls(runs["MT", "uncertain"][0], title="MT / P-Uncertain", path=OUT / "fig5_controls.png")'''),
     ("md", """\
-## Errata demonstrated: the barrier term as printed vs corrected (ERRATA item 1)
+## Errata demonstrated: the barrier term as printed vs corrected (`docs/errata.md` item 1)
 
 Printed: `[q/(a²−ε²) + (1−q)/(b²−ε²)] ε`, corrected: `[q/(b²−ε²) + (1−q)/(a²−ε²)] ε`
 (q = 1 for ε > 0).  With ε(0) ≈ 9 m > a = 5 m, the printed term has a **pole at ε = +a**
@@ -165,13 +165,13 @@ The paper's third plant ran the law on a PX4/Gazebo quadrotor with a 20 Hz guida
 attitude loop, tilt and thrust limits, drag, a PX4-style acceleration → thrust/attitude chain,
 guidance held for 0.05 s.  At 20 Hz the paper's exact-sign law is beyond its fast-mode limit
 (`docs/guidance_rate.md`), so these cases use the boundary layer φ = 0.5 m/s and the
-lateral limit g·tan(45°) the airframe can fly (`plants_hifi.sitl_scenario`)."""),
+lateral limit g·tan(45°) the airframe can fly (`jaxguide.sim.sitl.sitl_scenario`)."""),
     ("code", '''\
-from jaxguide.sim import hifi as plants_hifi
+from jaxguide.sim.sitl import sitl_scenario
 
 rows, sitl = [], {}
 for sc in scenarios.SCENARIOS:
-    params = plants_hifi.sitl_scenario(sc, dt=DT)
+    params = sitl_scenario(sc, dt=DT)
     m, df = trajectory.run_single(params, make_config(DT, TF, plant="quadrotor"), warn=False)
     sitl[sc] = (df, params)
     late = df[df.t >= 50.0].eps
@@ -197,7 +197,7 @@ fig'''),
     ("md", """\
 ## The steady-state claim (Section III-B) against the P-Uncertain runs
 
-The paper bounds |ε_ss| by (|Δ| / (max(a, b)² K1 K2))^(1/3); ERRATA.md explains why that
+The paper bounds |ε_ss| by (|Δ| / (max(a, b)² K1 K2))^(1/3); `docs/errata.md` explains why that
 derivation does not hold as written (z in m/s vs Δ/K2 dimensionless; with an exact sign the
 continuous sliding mode has z → 0; a sampled one chatters).  `theory.ss_bound_corrected`
 is the sweep engine's derived bound (sampled-sign chatter or boundary layer, and
@@ -227,7 +227,7 @@ NB02 = [
 A grid over the range-law gains K1 (stabilizing function α) and K2 (sliding gain), each cell
 with randomly dispersed initial conditions and a randomly turning target, run with
 `jaxguide.api.run_study`; per-cell statistics with exact (Clopper–Pearson) intervals from
-`jaxguide.analysis.report.cell_table`; heatmaps from `jaxguide.analysis.report_plots`; then a choice of gains
+`jaxguide.analysis.cells.cell_table`; heatmaps from `jaxguide.analysis.report_plots`; then a choice of gains
 from the Pareto set and a hold-out check on fresh samples."""),
     ("code", SETUP.format(name="02_gain_tuning")),
     ("code", '''\
@@ -236,8 +236,9 @@ import pandas as pd
 from IPython.display import display
 
 from jaxguide import api
-from jaxguide.analysis import report
+from jaxguide.analysis import cells as cell_stats
 from jaxguide.analysis import report_plots
+from jaxguide.analysis import resimulate
 from jaxguide.analysis import stats
 
 K1 = [0.002, 0.005, 0.011] if QUICK else [0.002, 0.004, 0.006, 0.008, 0.011]
@@ -267,7 +268,7 @@ One row per engagement.  `status` is `ok`, `violated` (ε left (−a, b)) or `no
 report counts both as failures.  Per grid cell:"""),
     ("code", '''\
 axes = ["grid.K1", "grid.K2"]
-cells = report.attach_axes(report.cell_table(df), df, axes)
+cells = cell_stats.attach_axes(cell_stats.cell_table(df), df, axes)
 cells[["cell", *axes, "n", "k", "p_hat", "ci_lo", "ci_hi", "upper", "margin_worst",
        "eps_ss_median", "eps_ss_p95", "effort_median"]].round(4)'''),
     ("md", "## Heatmaps"),
@@ -306,12 +307,11 @@ report_plots.plot_pareto(cells, "upper", "margin_worst", mask=cells.pareto.to_nu
     ("md", "## Hold-out check: fresh samples (new seed) for the chosen cell"),
     ("code", '''\
 n_hold = 16 if QUICK else 300
-hold_study = report.pin_study(study, {"K1": choice["grid.K1"], "K2": choice["grid.K2"]},
-                              samples=n_hold, seed=study["seed"] + 1)
+hold_study = resimulate.pin_study(study, {"K1": choice["grid.K1"], "K2": choice["grid.K2"]},
+                                  samples=n_hold, seed=study["seed"] + 1)
 hold = api.run_study(hold_study, out=None)
-k = int((hold.status != "ok").sum())
-s = stats.proportion_summary(k, len(hold))
-print(f"hold-out: {k}/{len(hold)} failures, 95 % CI [{s['ci_lo']:.3g}, {s['ci_hi']:.3g}], "
+s = cell_stats.aggregate(hold)            # the report's statistics of one group of engagements
+print(f"hold-out: {s['k']}/{s['n']} failures, 95 % CI [{s['ci_lo']:.3g}, {s['ci_hi']:.3g}], "
       f"one-sided upper {s['upper']:.3g}")
 print(f"zero-failure samples needed to certify p < 1e-3 at 95 %: {stats.samples_to_certify(1e-3)}")'''),
 ]
@@ -336,10 +336,13 @@ import pandas as pd
 from IPython.display import Markdown, display
 
 from jaxguide import api
+from jaxguide.analysis import cells as cell_stats
+from jaxguide.analysis import distribution_plots
 from jaxguide.analysis import plots
 from jaxguide.analysis import report
-from jaxguide.analysis import report_plots
+from jaxguide.analysis import resimulate
 from jaxguide.analysis import stats
+from jaxguide.model.metrics import failed
 
 study = {
     "name": "nb03_mt_dispersion",
@@ -368,10 +371,10 @@ df = api.run_study(study, out=run_dir)
 print(len(df), "engagements ->", run_dir)'''),
     ("md", "## Violation probability with exact intervals"),
     ("code", '''\
-k, n = int((df.status != "ok").sum()), len(df)
+k, n = int(failed(df).sum()), len(df)      # failure: violated or non-finite
 s = stats.proportion_summary(k, n)
-print(f"failures: {k}/{n} (violated {int((df.status == 'violated').sum())}, "
-      f"non-finite {int((df.status == 'nonfinite').sum())})")
+n_violated, n_nonfinite = cell_stats.status_counts(df)
+print(f"failures: {k}/{n} (violated {n_violated}, non-finite {n_nonfinite})")
 print(f"two-sided 95 % Clopper-Pearson interval: [{s['ci_lo']:.4g}, {s['ci_hi']:.4g}]")
 print(f"one-sided 95 % upper bound: {s['upper']:.4g}")
 if k == 0:
@@ -380,11 +383,11 @@ for p in (1e-2, 1e-3, 1e-4):
     print(f"zero-failure samples to certify p < {p:g} at 95 %: {stats.samples_to_certify(p)}")'''),
     ("md", "## Distributions"),
     ("code", '''\
-report_plots.plot_eps_ecdf(df)'''),
+distribution_plots.plot_eps_ecdf(df)'''),
     ("code", '''\
-report_plots.plot_margin_hist(df)'''),
+distribution_plots.plot_margin_hist(df)'''),
     ("code", '''\
-report_plots.plot_ss_scatter(df)'''),
+distribution_plots.plot_ss_scatter(df)'''),
     ("code", '''\
 fin = df[df.status != "nonfinite"]
 ok = fin.ss_bound_corrected.notna()
@@ -397,11 +400,11 @@ print(f"corrected bound holds in {fin[ok].ss_bound_corrected_holds.mean():.1%} o
 Smallest `margin_min` first (non-finite first).  Each can be re-run exactly from the shell
 with `jaxguide rerun RUN_DIR --id N --out DIR`; here the same with the Python API."""),
     ("code", '''\
-worst = report.worst_engagements(df, 3)
+worst = cell_stats.worst_engagements(df, 3)
 display(worst[["id", "status", "margin_min", "eps_min", "eps_max", "r0", "V_P0", "gamma_P0",
                "chi_P0"]].round(4))
 for eid in worst.id:
-    print(report.rerun_command(run_dir, int(eid)))'''),
+    print(resimulate.rerun_command(run_dir, int(eid)))'''),
     ("code", '''\
 eid = int(worst.id.iloc[0])
 doc = api.rerun(run_dir, eid, OUT / f"rerun_{eid}", figures=False)

@@ -18,10 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide.sim import workload as bench
 from jaxguide.model import fastmath
-from jaxguide.sim import simulate as integrate
 from jaxguide.model import scenarios
+from jaxguide.sim import draws
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim import workload as bench
 from jaxguide.model.params import SimConfig, TargetSpec
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -68,18 +69,18 @@ def _check_deterministic(peer):
 
 def test_numpy_draw_is_bit_identical_to_jaxguide():
     keys = jax.random.split(jax.random.PRNGKey(0), 64)
-    k0, k1 = integrate.key_words(keys)
+    k0, k1 = draws.key_words(keys)
     seg = jnp.arange(64, dtype=jnp.int32) * 37
     for stream in (0, 1):
-        want = np.asarray(integrate.uniform_draw(integrate.stream_key(k0, k1, stream), seg))
+        want = np.asarray(draws.uniform_draw(draws.stream_key(k0, k1, stream), seg))
         nk0, nk1 = common.key_words(keys)
         got = common.uniform_draw(common.stream_key(nk0, nk1, stream), np.asarray(seg), np.float32)
         np.testing.assert_array_equal(got, want)
 
 
 def test_draw_is_uniform_and_bounded():
-    k = integrate.stream_key(jnp.uint32(1), jnp.uint32(2), 0)
-    u = np.asarray(integrate.uniform_draw(k, jnp.arange(20_000, dtype=jnp.int32)))
+    k = draws.stream_key(jnp.uint32(1), jnp.uint32(2), 0)
+    u = np.asarray(draws.uniform_draw(k, jnp.arange(20_000, dtype=jnp.int32)))
     assert u.shape == (3, 20_000) and np.all(np.abs(u) < 1.0)
     assert np.all(np.abs(u.mean(axis=1)) < 0.02) and np.all(np.abs(u.var(axis=1) - 1 / 3) < 0.01)
     assert abs(np.corrcoef(u)[0, 1]) < 0.03 and abs(np.corrcoef(u[0, 1:], u[0, :-1])[0, 1]) < 0.03

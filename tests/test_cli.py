@@ -1,12 +1,14 @@
-"""End-to-end tests of ``jaxguide simulate`` / ``jaxguide reproduce`` and the figure functions.
+"""End-to-end tests of jaxguide simulate / reproduce, the CLI's shape, and the figure functions.
 
-In-process runs go through :func:`jaxguide.cli.main`; the console script is
-run in subprocesses for ``--x64`` (process-global) and for the no-traceback
-check of a bad input.  Short simulated times keep the file under ~60 s.
+In-process runs go through jaxguide.cli.main; the console script is run in
+subprocesses for --x64 (process-global), for the no-traceback check of a bad
+input and for the import-free --help.  Short simulated times keep the file
+under about 60 s.
 """
 
 from __future__ import annotations
 
+import ast
 import json
 import math
 import os
@@ -22,9 +24,10 @@ import pytest
 from jaxguide import cli
 from jaxguide.sim import simulate as integrate
 from jaxguide.analysis import plots
+from jaxguide.analysis import rerun
 from jaxguide.model import scenarios
 from jaxguide.sim import trajectory
-from jaxguide.cli.simulate import FILES
+from jaxguide.analysis.rerun import ENGAGEMENT_FILES as FILES
 from jaxguide.model.metrics import METRIC_NAMES
 from jaxguide.model.params import SimConfig
 
@@ -302,3 +305,70 @@ def test_figure_options(short_run):
         plots.plot_errors(df, 5.0)
     fig = plots.plot_trajectory_3d(df, title="CVT")
     assert fig.axes[0].get_xlabel() == "x (m)" and fig.axes[0].get_zlabel() == "z (m)"
+
+
+# ---------------------------------------------------------------- the engagement directory
+
+def test_write_engagement_dir(short_run, tmp_path):
+    params, metrics, df = short_run
+    record = dict(metrics, amax=math.inf, note="x")
+    files = rerun.write_engagement_dir(tmp_path / "a", df, params.bounds, "CVT", record)
+    assert files == list(FILES) and sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(FILES)
+    text = (tmp_path / "a" / "metrics.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text and text.endswith("\n")
+    m = json.loads(text)
+    assert m["amax"] is None and m["t_violation"] is None and list(m)[-2:] == ["amax", "note"]
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "a" / "trajectory.parquet"), df)
+    files = rerun.write_engagement_dir(tmp_path / "b", df, (5.0, 15.0), "CVT", record, figures=False)
+    assert files == ["trajectory.parquet", "metrics.json"]
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == sorted(files)
+
+
+def _code_strings(tree):
+    docs = {id(n.body[0].value) for n in ast.walk(tree)
+            if isinstance(n, (ast.Module, ast.FunctionDef, ast.ClassDef)) and n.body
+            and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+    return [n.value for n in ast.walk(tree)
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs]
+
+
+PACKAGE = Path(cli.__file__).resolve().parents[1]
+
+
+def test_one_writer_of_an_engagement_directory():
+    """The engagement files are named in code in one module only (analysis/rerun.py)."""
+    names = {"trajectory.parquet", "metrics.json", "trajectory_3d.png", "errors.png", "controls.png"}
+    where = {str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")
+             if names & set(_code_strings(ast.parse(p.read_text())))}
+    assert where == {"analysis/rerun.py"}
+
+
+def test_cli_modules_write_no_files():
+    """The command modules parse, check, call the library and print: no file is written there."""
+    writers = {"to_csv", "to_parquet", "write_text", "write_bytes", "mkdir", "savez", "open", "dump"}
+    bad = []
+    for p in sorted((PACKAGE / "cli").glob("*.py")):
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, ast.Call):
+                f = n.func
+                name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+                if name in writers:
+                    bad.append(f"{p.name}:{n.lineno} {name}")
+    assert not bad, bad
+
+
+def test_help_does_not_import_jax():
+    code = ("import sys; from jaxguide import cli; cli.build_parser(); "
+            "print(sorted(m for m in ('jax', 'numpy', 'pandas', 'matplotlib') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=_env(), timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+def test_every_command_has_its_module():
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert list(sub.choices) == ["simulate", "reproduce", "sweep", "rerun", "report", "bench",
+                                 "falsify"]
+    assert [m.rsplit(".", 1)[1] for m in cli.COMMAND_MODULES] == list(sub.choices)

@@ -14,8 +14,7 @@ distributed = pytest.importorskip("distributed")
 
 from jaxguide import cli
 from jaxguide.study import dask_runner as dask_sweep
-from jaxguide.study import studies
-from jaxguide.study import sweep  # noqa: E402
+from jaxguide.study import rundir, runner, toml_io  # noqa: E402
 
 from test_sweep import STUDY, make_plan  # noqa: E402
 
@@ -33,7 +32,7 @@ def cluster():
 @pytest.fixture(scope="module")
 def local_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("local") / "run"
-    df = sweep.run_plan(make_plan(), out=d, chunk=CHUNK)
+    df = runner.run_plan(make_plan(), out=d, chunk=CHUNK)
     return d, df
 
 
@@ -45,7 +44,7 @@ def _files(d):
 def test_cluster_sweep_equals_local_run_bitwise(cluster, local_run, tmp_path):
     ref_dir, ref = local_run
     f = tmp_path / "s.toml"
-    f.write_text(studies.dumps_toml(STUDY))
+    f.write_text(toml_io.dumps_toml(STUDY))
     out = tmp_path / "dask"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -63,17 +62,17 @@ def test_cluster_sweep_equals_local_run_bitwise(cluster, local_run, tmp_path):
 
     # resume: drop two chunks and the merge; only those two are computed, same bytes again
     for j in (1, 3):
-        (out / "chunks" / sweep.CHUNK_NAME.format(j)).unlink()
+        (out / "chunks" / rundir.CHUNK_NAME.format(j)).unlink()
     (out / "results.parquet").unlink()
     client = distributed.Client(cluster)
     try:
-        again = sweep.run_plan(make_plan(), out=out, resume=True, scheduler=client)
+        again = runner.run_plan(make_plan(), out=out, resume=True, scheduler=client)
     finally:
         client.close()
     assert again.attrs["run"]["chunks_computed"] == 2 and again.equals(ref)
     assert _files(out) == _files(ref_dir)
     # a complete run resumes without contacting any scheduler
-    done = sweep.run_plan(make_plan(), out=out, resume=True, scheduler="tcp://127.0.0.1:9")
+    done = runner.run_plan(make_plan(), out=out, resume=True, scheduler="tcp://127.0.0.1:9")
     assert done.attrs["run"]["chunks_computed"] == 0 and done.equals(ref)
 
 

@@ -1,4 +1,4 @@
-"""Higher-fidelity plants and sensors (jaxguide.sim.hifi): limits, physics, noise.
+"""Higher-fidelity plants and sensors (jaxguide.sim.hifi, jaxguide.sim.sensors): limits, physics, noise.
 
 Tolerances (stated with each test):
 * lagged plant with tau = 0 vs the kinematic plant (ST, 10 s, phi = 0.5):
@@ -18,8 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxguide.sim import simulate as integrate
+from jaxguide.sim import draws
 from jaxguide.sim import hifi as plants_hifi
+from jaxguide.sim import sensors
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim.sitl import sitl_scenario
 from jaxguide.model import scenarios
 from jaxguide.model.params import Gains, Limits, PlantSpec, SimConfig
 
@@ -113,12 +116,12 @@ def test_tilt_and_thrust_limits_respected():
 def test_simulated_tilt_stays_near_limit():
     """The closed inner loop (zeta = 0.8, overshoot 1.5 %) keeps the achieved tilt near its limit."""
     spec = PlantSpec.make(tilt_max=np.deg2rad(35.0))
-    p = plants_hifi.sitl_scenario("CVT", spec=spec)
+    p = sitl_scenario("CVT", spec=spec)
     cfg = SimConfig.from_duration(10.0, 0.01, plant="quadrotor")
 
     @jax.jit
     def tilts():
-        carry, step = integrate.make_step(*integrate.key_words(KEY), p, cfg)
+        carry, step = integrate.make_step(*draws.key_words(KEY), p, cfg)
 
         def body(c, k):
             c, _ = step(c, k)
@@ -134,17 +137,17 @@ def test_simulated_tilt_stays_near_limit():
 
 def test_noise_bounded_and_reproducible():
     spec = PlantSpec.make(noise_r=0.2, noise_ang=np.deg2rad(1.0))
-    skey = integrate.stream_key(*integrate.key_words(KEY), 2)
-    u = integrate.uniform_draw(skey, jnp.arange(5000))
+    skey = draws.stream_key(*draws.key_words(KEY), 2)
+    u = draws.uniform_draw(skey, jnp.arange(5000))
     p_rel = jnp.broadcast_to(jnp.asarray([10.0, 5.0, 2.0])[:, None], (3, 5000))
-    z = plants_hifi.measure(p_rel, spec, u)
+    z = sensors.measure(p_rel, spec, u)
     dr = np.asarray(jnp.linalg.norm(z, axis=0)) - float(np.linalg.norm([10.0, 5.0, 2.0]))
     assert np.abs(dr).max() <= 0.2 + 1e-4 and np.abs(dr).max() > 0.15
     ang = np.arccos(np.clip(np.asarray((z * p_rel).sum(0) / jnp.linalg.norm(z, axis=0)
                                        / jnp.linalg.norm(p_rel, axis=0)), -1, 1))
     assert ang.max() <= np.sqrt(2) * np.deg2rad(1.0) + 1e-4
     cfg = SimConfig.from_duration(10.0, 0.01, sensors="filtered", delay_max=2)
-    p = plants_hifi.sitl_scenario("MT", spec=PlantSpec.make(noise_r=0.1, noise_ang=np.deg2rad(0.5),
+    p = sitl_scenario("MT", spec=PlantSpec.make(noise_r=0.1, noise_ang=np.deg2rad(0.5),
                                                             delay=1))
     m1, m2 = run(p, cfg), run(p, cfg)
     m3 = run(p, cfg, key=jax.random.PRNGKey(1))
@@ -157,7 +160,7 @@ def test_noise_bounded_and_reproducible():
 def test_sitl_cases_stay_in_safe_set():
     """P-SITL-like: quadrotor, 20 Hz ZOH guidance, phi = 0.5, a_lat_max = g tan(45 deg)."""
     cfg = SimConfig.from_duration(scenarios.PAPER_TF, 0.01, plant="quadrotor")
-    plist = [plants_hifi.sitl_scenario(n) for n in scenarios.SCENARIOS]
+    plist = [sitl_scenario(n) for n in scenarios.SCENARIOS]
     P = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *plist)
     m, _ = integrate.simulate_batch(jax.random.split(KEY, 3), P, cfg)
     m = {k: np.asarray(v) for k, v in m.items()}
@@ -181,12 +184,12 @@ def test_cli_simulate_quadrotor_defaults(tmp_path):
 def test_plant_studies_expand(name, plant):
     from pathlib import Path
 
-    from jaxguide.study import studies
+    from jaxguide.study import parse, table
 
     path = Path(__file__).resolve().parents[1] / "studies" / f"{name}.toml"
-    plan = studies.expand(studies.load_study(path))
+    plan = table.expand(parse.load_study(path))
     assert plan.config.plant == plant
-    ps = studies.params_from_table(plan.table).plant_spec
+    ps = table.params_from_table(plan.table).plant_spec
     n = len(plan.table)
     assert ps.tau.shape == (n,) and ps.wind.shape == (n, 3) and ps.delay.shape == (n,)
     grid = "tau" if plant == "lagged" else "wind_x"

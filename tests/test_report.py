@@ -1,4 +1,4 @@
-"""``jaxguide report`` and the figure functions of jaxguide.analysis.report_plots.
+"""``jaxguide report``, its summary and cell statistics, and the report's figure functions.
 
 One small real run (a 3 × 2 K1 × K2 grid, 6 samples per cell, 3 s of flight; cheap,
 with violations at K2 = 1 and none at K2 = 30) is swept once per session with the CLI;
@@ -22,10 +22,20 @@ import pandas as pd
 import pytest
 from matplotlib.figure import Figure
 
-from jaxguide import cli
+from jaxguide import api, cli
+from jaxguide.analysis import cells as C
+from jaxguide.analysis import distribution_plots
 from jaxguide.analysis import report
 from jaxguide.analysis import report_plots
+from jaxguide.analysis import resimulate
 from jaxguide.analysis import stats
+from jaxguide.analysis import tuning
+from jaxguide.analysis.document import Doc
+from jaxguide.analysis.report_render import SS_REFS
+from jaxguide.analysis.report_summary import compute_summary
+from jaxguide.analysis.steady_state import reaching_time_estimate
+from jaxguide.sim import jsonio
+from jaxguide.study.rundir import load_run
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -177,7 +187,7 @@ def test_reruns_reproduce_the_stored_metrics(built, run_dir):
     groups = summary["worst"]["groups"]
     assert groups and groups[0]["engagements"]
     df = pd.read_parquet(run_dir / "results.parquet")
-    worst_ids = report.worst_engagements(df, 2)["id"].tolist()
+    worst_ids = C.worst_engagements(df, 2)["id"].tolist()
     assert [e["id"] for e in groups[0]["engagements"]] == worst_ids
     for e in groups[0]["engagements"]:
         assert e["rerun_matches"] is True
@@ -226,12 +236,10 @@ def test_gain_sensitivities_section(built):
 
 
 def test_gain_sensitivities_failure_keeps_report(run_dir, tmp_path, monkeypatch):
-    from jaxguide.analysis import falsify
-
     def boom(*a, **k):
-        raise RuntimeError("no derivatives today")
+        raise RuntimeError("no derivatives today")     # what XLA raises (XlaRuntimeError)
 
-    monkeypatch.setattr(falsify, "gain_sensitivities", boom)
+    monkeypatch.setattr(tuning, "gain_sensitivities", boom)
     out = tmp_path / "rep"
     summary = report.build_report(run_dir, out, worst=0, conv_samples=0, rerun=False,
                                   progress=None)
@@ -239,6 +247,73 @@ def test_gain_sensitivities_failure_keeps_report(run_dir, tmp_path, monkeypatch)
     md = (out / "report.md").read_text()
     assert "Gain sensitivities failed" in md and "Gain recommendation" in md
     assert json.loads((out / "summary.json").read_text())["sensitivities"]["error"]
+
+
+def test_summary_numbers_without_rendering(run_dir, built):
+    """The summary of the tiny run, computed without rendering (no re-simulation): the
+    numbers checked against the results table, and equal to the built report's."""
+    run = load_run(run_dir)
+    s = compute_summary(run, worst=2, conv_samples=0, rerun=False, sensitivities=False)
+    df = run.df
+    fail = (df["status"] != "ok").to_numpy()
+    assert (s.overall["n"], s.overall["k"]) == (36, int(fail.sum()))
+    assert s.overall["n_violated"] == int((df["status"] == "violated").sum())
+    assert s.overall["n_nonfinite"] == int(df["nonfinite"].sum())
+    assert s.overall["upper"] == pytest.approx(stats.upper_bound(int(fail.sum()), 36))
+    assert s.certification["samples_per_cell"] == 6 and s.certification["cells_meeting"] == 0
+    assert s.certify_table["zero-failure n"].tolist() == [299, 2995, 29956]
+    by_cell = df.assign(fail=fail).groupby("cell")["fail"].sum()
+    assert s.cells["k"].tolist() == by_cell.tolist()
+    assert s.cells[["grid.K1", "grid.K2"]].drop_duplicates().shape[0] == 6
+    assert s.figure_axes == ["grid.K1", "grid.K2"] and s.pool_note == ""
+    assert s.conv_note == "not computed" and "t_conv" not in s.df
+    ss = s.ss["table"][0]
+    assert ss["bound"] == "printed" and ss["finite engagements"] == int((~df["nonfinite"]).sum())
+    held = df.loc[~df["nonfinite"] & df["ss_bound_printed"].notna(), "ss_bound_holds"]
+    assert ss["fraction holds"] == pytest.approx(held.mean())
+    assert [r["id"] for r in s.worst.groups[0].records] == C.worst_engagements(df, 2)["id"].tolist()
+    assert not s.worst.resimulated and s.worst.rerun_error is None
+    assert set(s.recommendation.recommended_cells) <= set(s.recommendation.ranked["cell"])
+    js = s.as_dict()
+    assert js["sensitivities"] is None and js["holdout"] is None
+    out, _ = built
+    written = json.loads((out / "summary.json").read_text())
+    assert list(js) == [k for k in written if k != "report_wall_s"]
+    for key in ("overall", "certification", "grid_axes", "ss_bound"):
+        assert jsonio.to_jsonable(js[key]) == written[key], key
+
+
+def test_summary_records_a_failed_resimulation(run_dir, monkeypatch):
+    """A run the current code cannot re-simulate (here: a missing input column) leaves a
+    note in the convergence-time definition and the worst section; the rest is computed."""
+    def missing(*a, **k):
+        raise KeyError("target.V_T0")
+
+    monkeypatch.setattr(resimulate, "simulate_rows", missing)
+    s = compute_summary(load_run(run_dir), worst=1, conv_samples=1, sensitivities=False)
+    assert s.conv_note.startswith("not computed: re-simulation failed (KeyError")
+    assert s.worst.rerun_error.startswith("KeyError") and not s.worst.resimulated
+    assert "rerun_margin_min" not in s.worst.groups[0].records[0]
+    assert s.overall["n"] == 36
+
+
+def test_grid_view_is_the_cell_aggregation():
+    """api.grid_view counts failures as the report does: a cell whose engagements are all
+    non-finite has no violation (none left the safe set) but n failures."""
+    df = _fake({"K1": [1.0, 2.0], "K2": [1.0, 30.0]}, samples=5, fail=0.3, nonfinite=5)
+    assert (df.loc[df["cell"] == 0, "status"] == "nonfinite").all()
+    g = api.grid_view(df)
+    cells = C.cell_table(df)
+    assert g["cell"].tolist() == cells["cell"].tolist() == [0, 1, 2, 3]
+    assert g["failures"].tolist() == cells["k"].tolist()
+    assert g.loc[0, "failures"] == 5 and g.loc[0, "failure_rate"] == 1.0
+    assert g.loc[0, "violations"] == 0 and g.loc[0, "nonfinite"] == 5
+    assert g["violations"].tolist() == df.groupby("cell")["status"].apply(
+        lambda st: int((st == "violated").sum())).tolist()
+    assert (g["failures"] == g["violations"] + g["nonfinite"]).all()
+    assert np.isneginf(g.loc[0, "worst_margin_min"])
+    np.testing.assert_allclose(g["violation_rate_ucb95"], stats.upper_bound(g["violations"], 5))
+    assert list(g.columns[:3]) == ["cell", "K1", "K2"]
 
 
 # ---------------------------------------------------------------- units on synthetic tables
@@ -302,7 +377,7 @@ def test_figure_functions_edge_cases(case):
     spec = CASES[case]
     df = _fake(**spec)
     axes = [f"grid.{a}" for a in spec["axes"]]
-    cells = report.attach_axes(report.cell_table(df), df, axes)
+    cells = C.attach_axes(C.cell_table(df), df, axes)
     assert cells["n"].sum() == len(df)
     if case == "no_violations":
         assert (cells["k"] == 0).all() and np.allclose(cells["rule_of_three"], 3 / 20)
@@ -314,36 +389,36 @@ def test_figure_functions_edge_cases(case):
     for col in ("margin_worst", "eps_ss_p95", "effort_median"):
         _png(report_plots.plot_grid_metric(cells, axes, col, label=f"{col} (unit)",
                                            center=0.0 if col == "margin_worst" else None,
-                                           refs=report.SS_REFS if col == "eps_ss_p95" else ()))
-    _png(report_plots.plot_eps_ecdf(df))
-    _png(report_plots.plot_margin_hist(df))
-    _png(report_plots.plot_ss_scatter(df))
-    mask = report.recommend(cells)
+                                           refs=SS_REFS if col == "eps_ss_p95" else ()))
+    _png(distribution_plots.plot_eps_ecdf(df))
+    _png(distribution_plots.plot_margin_hist(df))
+    _png(distribution_plots.plot_ss_scatter(df))
+    mask = C.recommend(cells)
     assert mask.shape == (len(cells),)
     _png(report_plots.plot_pareto(cells, "upper", "margin_worst", mask=mask, x_label="x", y_label="y"))
 
 
 def test_figure_functions_on_empty_and_degenerate_tables():
     empty = _fake({"K1": [1.0]}).iloc[:0]
-    _png(report_plots.plot_eps_ecdf(empty))
-    _png(report_plots.plot_margin_hist(empty))
-    _png(report_plots.plot_ss_scatter(empty))
+    _png(distribution_plots.plot_eps_ecdf(empty))
+    _png(distribution_plots.plot_margin_hist(empty))
+    _png(distribution_plots.plot_ss_scatter(empty))
     _png(report_plots.plot_cell_heatmap(pd.DataFrame(columns=["x", "y", "v"]), "x", "y", "v", label="v"))
     _png(report_plots.plot_cell_lines(pd.DataFrame(columns=["x", "v"]), "x", "v", label="v"))
-    _png(report_plots.plot_error_overlay([], 5.0, 15.0))
+    _png(distribution_plots.plot_error_overlay([], 5.0, 15.0))
     _png(report_plots.plot_pareto(pd.DataFrame(columns=["cell", "u", "m"]), "u", "m", mask=[],
                                   x_label="u", y_label="m"))
     # all-NaN metric columns, a single engagement, swept bounds (normalized ECDF)
     df = _fake({"K1": [1.0, 2.0]}, samples=1)
     df["eps_ss"] = np.nan
-    _png(report_plots.plot_ss_scatter(df))
+    _png(distribution_plots.plot_ss_scatter(df))
     df2 = _fake({"a": [3.0, 5.0]}, samples=5)
     df2["a"] = df2["grid.a"]
-    _png(report_plots.plot_eps_ecdf(df2))
+    _png(distribution_plots.plot_eps_ecdf(df2))
     # the overlay clips diverging runs
     t = np.linspace(0, 1, 11)
     tr = pd.DataFrame(dict(t=t, eps=np.where(t > 0.5, 1e9, 0.0)))
-    _png(report_plots.plot_error_overlay([("x", tr)], 5.0, 15.0))
+    _png(distribution_plots.plot_error_overlay([("x", tr)], 5.0, 15.0))
 
 
 def test_axis_labels_have_units():
@@ -356,9 +431,9 @@ def test_axis_labels_have_units():
 
 def test_cell_table_marginal_and_failure_definition():
     df = _fake({"K1": [1.0, 2.0], "K2": [1.0, 2.0], "phi": [0.0, 0.5]}, fail=0.3, nonfinite=2)
-    full = report.cell_table(df)
+    full = C.cell_table(df)
     assert len(full) == 8
-    marg = report.cell_table(df, by=["grid.K1", "grid.K2"])
+    marg = C.cell_table(df, by=["grid.K1", "grid.K2"])
     assert len(marg) == 4 and marg["n"].tolist() == [40] * 4
     assert marg["k"].sum() == full["k"].sum() == int((df["status"] != "ok").sum())
     assert full["n_nonfinite"].sum() == 2
@@ -368,48 +443,38 @@ def test_cell_table_marginal_and_failure_definition():
 def test_worst_engagements_order():
     df = _fake({"K1": [1.0]}, samples=10, nonfinite=1)
     df.loc[df.index[1], "margin_min"] = -3.0
-    w = report.worst_engagements(df, 3)
+    w = C.worst_engagements(df, 3)
     assert w["status"].iloc[0] == "nonfinite"
     assert w["margin_min"].iloc[1] == -3.0
     assert list(w["margin_min"].iloc[1:]) == sorted(w["margin_min"].iloc[1:])
-    assert len(report.worst_engagements(df, 0)) == 0
+    assert len(C.worst_engagements(df, 0)) == 0
 
 
 def test_convergence_time():
     t = np.linspace(0.0, 10.0, 101)
     eps = 5.0 * np.exp(-t)
     tr = pd.DataFrame(dict(t=t, eps=eps))
-    tc = report.convergence_time(tr, 5.0, 15.0, tol_frac=0.1)   # band 0.5 m
+    tc = resimulate.convergence_time(tr, 5.0, 15.0, tol_frac=0.1)   # band 0.5 m
     assert tc == pytest.approx(t[np.argmax(eps <= 0.5)])
-    assert report.convergence_time(tr.assign(eps=2.0), 5.0, 15.0) == math.inf
+    assert resimulate.convergence_time(tr.assign(eps=2.0), 5.0, 15.0) == math.inf
     bounce = eps.copy()
     bounce[80] = 1.0                                           # leaves the band at t = 8
-    assert report.convergence_time(tr.assign(eps=bounce), 5.0, 15.0) == pytest.approx(8.1)
-    assert report.convergence_time(tr.assign(eps=0.0), 5.0, 15.0) == 0.0
-    assert report.convergence_time(tr.assign(eps=np.nan), 5.0, 15.0) == math.inf
-
-
-def test_grid_axes_from_meta_variants():
-    df = _fake({"K1": [1.0, 2.0], "K2": [1.0, 2.0]})
-    assert report.grid_axes({"grid_columns": ["grid.K1", "grid.K2"]}, df) == ["grid.K1", "grid.K2"]
-    assert report.grid_axes({"grid_axes": ["K2", "K1"]}, df.drop(columns=["K1", "K2"])) == ["grid.K2", "grid.K1"]
-    assert report.grid_axes({}, df, {"grid": {"K1": [1, 2], "K2": [1, 2]}}) in (
-        ["K1", "K2"], ["grid.K1", "grid.K2"])
-    inferred = report.grid_axes({}, df)
-    assert set(inferred) >= {"grid.K1", "grid.K2"}
+    assert resimulate.convergence_time(tr.assign(eps=bounce), 5.0, 15.0) == pytest.approx(8.1)
+    assert resimulate.convergence_time(tr.assign(eps=0.0), 5.0, 15.0) == 0.0
+    assert resimulate.convergence_time(tr.assign(eps=np.nan), 5.0, 15.0) == math.inf
 
 
 def test_pin_study():
     raw = {"name": "x", "seed": 3, "samples": 100, "grid": {"K1": [1, 2], "K2": {"linspace": [1, 2, 3]}}}
-    pinned = report.pin_study(raw, {"grid.K1": 2.0, "grid.K2": 1.5}, samples=7, seed=9)
+    pinned = resimulate.pin_study(raw, {"grid.K1": 2.0, "grid.K2": 1.5}, samples=7, seed=9)
     assert pinned["grid"] == {"K1": [2.0], "K2": [1.5]}
     assert pinned["samples"] == 7 and pinned["seed"] == 9
     assert raw["samples"] == 100 and raw["grid"]["K1"] == [1, 2]      # not modified
-    assert "grid" not in report.pin_study({"seed": 1}, {}, samples=3, seed=2)
+    assert "grid" not in resimulate.pin_study({"seed": 1}, {}, samples=3, seed=2)
 
 
 def test_doc_renders_markdown_and_html(tmp_path):
-    doc = report.Doc("T <x>")
+    doc = Doc("T <x>")
     doc.h(1, "Head")
     doc.p("some `code` and **bold** & <tag>")
     doc.ul(["a", "b"])
@@ -431,10 +496,10 @@ def test_doc_renders_markdown_and_html(tmp_path):
 def test_reaching_time_estimate():
     df = pd.DataFrame(dict(r0=[23.5, 12.0, 10.0, 23.5], r_d=12.0, a=5.0, b=15.0, K1=0.011,
                            K2=[6.0, 6.0, 6.0, 3.0], delta_bound=3.15))
-    t = report.reaching_time_estimate(df)
+    t = reaching_time_estimate(df)
     alpha0 = (15.0**2 - 11.5**2) * 0.011 * 11.5**3           # ε(0) = 11.5 m > 0: c = b
     assert t[0] == pytest.approx(alpha0 / (6.0 - 3.15))
     assert t[1] == 0.0                                       # ε(0) = 0: on the surface
     assert t[2] == pytest.approx((25.0 - 4.0) * 0.011 * 8.0 / 2.85)   # ε(0) = −2: c = a
     assert t[3] == math.inf                                  # K2 < sup|Δ|: never
-    assert np.isnan(report.reaching_time_estimate(pd.DataFrame(dict(K1=[1.0])))).all()
+    assert np.isnan(reaching_time_estimate(pd.DataFrame(dict(K1=[1.0])))).all()

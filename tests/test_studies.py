@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from jaxguide import cli
-from jaxguide.study import studies
+from jaxguide.study import parse, schema, table, toml_io
 from jaxguide.sim.validation import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,7 +53,7 @@ def study(**changes):
 def expand(raw, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return studies.expand(studies.load_study(raw), **kw)
+        return table.expand(parse.load_study(raw), **kw)
 
 
 # ---------------------------------------------------------------- expansion
@@ -72,7 +72,7 @@ def test_table_shape_and_labels():
     assert cells["grid.phi"].tolist() == [0.0, 0.5, 1.0] * 2
     # the grid values are the inputs; every input is a column
     assert (t["K2"] == t["grid.K2"]).all() and (t["phi"] == t["grid.phi"]).all()
-    for c in studies.INPUT_COLUMNS:
+    for c in schema.INPUT_COLUMNS:
         assert c in t.columns
     assert plan.config.random_inputs and plan.config.n_steps == 200
 
@@ -85,9 +85,9 @@ def test_fixed_values_scenario_family_and_scales():
     assert (t["target.body_amax_gamma"] == 1.0).all() and (t["target.body_amax_r"] == 0.0).all()
     assert (t["target.sin_amp_y"] == 0.0).all()                        # family resets the MT sinusoid
     assert (t["disturbance.amp_chi"] == 0.3).all()
-    eff = studies.effective(t, "disturbance.amp")
+    eff = table.effective(t, "disturbance.amp")
     np.testing.assert_array_equal(eff, np.full((len(t), 3), 0.6))
-    p = studies.params_from_table(t)
+    p = table.params_from_table(t)
     assert p.disturbance.amp.shape == (len(t), 3) and float(p.disturbance.amp[0, 1]) == pytest.approx(0.6)
     assert p.guidance_period_steps.dtype == np.int32
 
@@ -99,11 +99,11 @@ def test_base_values_are_exact_decimals():
 
 
 def test_axis_specs():
-    vals = studies._axis_values("grid.x", {"logspace": [0.001, 0.1, 3]})
+    vals = parse.axis_values("grid.x", {"logspace": [0.001, 0.1, 3]})
     np.testing.assert_allclose(vals, [0.001, 0.01, 0.1])
-    np.testing.assert_allclose(studies._axis_values("grid.x", {"linspace": [0, 1, 5]}),
+    np.testing.assert_allclose(parse.axis_values("grid.x", {"linspace": [0, 1, 5]}),
                                [0, 0.25, 0.5, 0.75, 1])
-    assert studies._axis_values("grid.x", [3, 1.5]).tolist() == [3.0, 1.5]
+    assert parse.axis_values("grid.x", [3, 1.5]).tolist() == [3.0, 1.5]
 
 
 def test_dispersions_in_support_and_deterministic():
@@ -132,10 +132,10 @@ def test_other_samplers(sampler):
 
 
 def test_samples_override_and_first_samples_stable():
-    st = studies.load_study(study(sampler="random"), samples=9)
+    st = parse.load_study(study(sampler="random"), samples=9)
     assert st.samples == 9 and st.text is None
     small = expand(study(sampler="random", samples=3)).table
-    big = studies.expand(st, warn=False).table
+    big = table.expand(st, warn=False).table
     # random sampler: cell c's first draws do not depend on the sample count
     np.testing.assert_array_equal(small[small["cell"] == 2]["r0"].to_numpy(),
                                   big[big["cell"] == 2]["r0"].to_numpy()[:3])
@@ -147,9 +147,9 @@ def test_guidance_dt_becomes_steps():
 
 
 def test_fingerprint_ignores_name_and_description():
-    a = studies.load_study(study())
-    b = studies.load_study(study(name="other", description="x", chunk=3))
-    c = studies.load_study(study(seed=99))
+    a = parse.load_study(study())
+    b = parse.load_study(study(name="other", description="x", chunk=3))
+    c = parse.load_study(study(seed=99))
     assert a.fingerprint() == b.fingerprint() != c.fingerprint()
 
 
@@ -157,10 +157,88 @@ def test_toml_dump_round_trip():
     raw = study(**{"grid": {"a_lat_max": [5.0, math.inf], "disturbance.amp_scale": [0.0, 1.0]},
                    "base__target": {"body_hold": 2.0}, "description": 'quote " and é'})
     raw["target"].pop("body_hold")
-    text = studies.dumps_toml(raw, header="hdr")
+    text = toml_io.dumps_toml(raw, header="hdr")
     back = tomllib.loads(text)
     assert back == raw
-    assert studies.load_study(back).fingerprint() == studies.load_study(raw).fingerprint()
+    assert parse.load_study(back).fingerprint() == parse.load_study(raw).fingerprint()
+
+
+# Study fingerprints computed before the study package was split into modules: a run
+# directory is resumed only by a study with its fingerprint, so these never change.
+EDGE = {"seed": 3, "samples": 4, "sampler": "sobol", "sim": {"tf": 1.0},
+        "base": {"scenario": "MT", "plant": "uncertain", "a_lat_max": math.inf, "K2": 25.0,
+                 "p_P0": [1.0, 2.0, 3.0]},
+        "target": {"family": "random_accel", "body_amax": 1.0,
+                   "body_amax_scale": {"dist": "uniform", "low": 0.5, "high": 1.5}},
+        "disturbance": {"rand_amp": [0.1, 0.2, 0.3]},
+        "grid": {"a_r_max": [5.0, math.inf], "guidance_dt": [0.01, 0.02]},
+        "dispersion": {"psi0": {"dist": "normal", "mean": 0.0, "std": 0.3},
+                       "theta0": {"dist": "truncnormal", "mean": 0.0, "std": 0.2, "low": -0.5,
+                                  "high": 0.5}}}
+FINGERPRINTS = {"actuator_limits": "3ecb8b688f537b60", "autopilot_lag": "5cf38ca2ab8cd364",
+                "default": "ee94d7a702ba19fc", "disturbance_amplitude": "ac02d9828db6ff7f",
+                "gain_grid_k1_k2": "13519896e9c23527", "paper_mt_dispersion": "0969fb3ebebefd37",
+                "quadrotor_wind": "192dca1aa14242fe"}
+
+
+def test_fingerprints_are_stable():
+    """Fixed inf (spelled Infinity), grid inf and untruncated normals ("inf"), as before."""
+    assert parse.load_study(copy.deepcopy(EDGE)).fingerprint() == "ae6c84b7f9978693"
+    assert parse.load_study(study()).fingerprint() == "84f2af94f72f51d4"
+    for name, fp in FINGERPRINTS.items():
+        path = ROOT / "studies" / f"{name}.toml"
+        if path.exists():
+            assert parse.load_study(path).fingerprint() == fp, name
+
+
+def test_schema_is_the_dataclass_fields():
+    """Every field of every parameter group is a parameter (in field order) or kept at its
+    default; columns and pytrees convert both ways."""
+    import dataclasses
+
+    from jaxguide.model import scenarios
+
+    seen = []
+    for group, cls in schema.GROUPS:
+        for f in dataclasses.fields(cls):
+            name = schema.public_name(group, f.name)
+            if name in schema.NOT_IN_TABLE:
+                continue
+            p = schema.PARAM_BY_NAME[name]
+            assert (p.group, p.field) == (group, f.name)
+            seen.append(name)
+    fields_in_table = [p.name for p in schema.PARAMS if p.group is not None]
+    assert fields_in_table == seen
+    extra = {p.name for p in schema.PARAMS if p.group is None}
+    assert extra == {"guidance_dt", *schema.SCALES.values()}
+    assert len(schema.INPUT_COLUMNS) == len(set(schema.INPUT_COLUMNS))
+    # one engagement -> columns -> the same engagement
+    import jax
+
+    with jax.enable_x64(True):
+        params = scenarios.paper_scenario("MT", plant="uncertain")
+        cols = table.param_columns(params, 0.01)
+        frame = {c: np.array([v]) for c, v in cols.items()}
+        frame["guidance_period_steps"] = np.array([1])
+        back = table.params_from_table(frame, host=True)
+    for p in schema.PARAMS:
+        if p.group is not None:
+            np.testing.assert_array_equal(
+                np.asarray(getattr(getattr(back, p.group), p.field))[0],
+                np.broadcast_to(np.asarray(getattr(getattr(params, p.group), p.field)), (3,))
+                if p.comps else np.asarray(getattr(getattr(params, p.group), p.field)), err_msg=p.name)
+    assert back.target.profile is None and back.plant_spec.delay.dtype == np.int64
+
+
+def test_needs_random_inputs():
+    t = expand(study()).table
+    assert table.needs_random_inputs(t)
+    quiet = study(**{"target__body_amax": [0.0, 0.0, 0.0], "disturbance__rand_amp": 0.0})
+    plan = expand(quiet)
+    assert not table.needs_random_inputs(plan.table) and not plan.config.random_inputs
+    # a zero multiplier switches a random maneuver off
+    scaled = study(**{"disturbance__rand_amp": 0.0, "target__body_amax_scale": 0.0})
+    assert not table.needs_random_inputs(expand(scaled).table)
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "studies").glob("*.toml")), ids=lambda p: p.stem)
@@ -256,11 +334,11 @@ def test_bad_file_and_cli_exit_code(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("seed = 1\n[grid\nK2 = [1]\n")
     with pytest.raises(InputError, match="not valid TOML"):
-        studies.load_study(bad)
+        parse.load_study(bad)
     with pytest.raises(InputError, match="cannot read"):
-        studies.load_study(tmp_path / "missing.toml")
+        parse.load_study(tmp_path / "missing.toml")
     f = tmp_path / "s.toml"
-    f.write_text(studies.dumps_toml(study(**{"grid__K2": []})))
+    f.write_text(toml_io.dumps_toml(study(**{"grid__K2": []})))
     assert cli.main(["sweep", str(f), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("jaxguide: error: grid.K2: empty grid axis")

@@ -20,9 +20,8 @@ import pytest
 
 from jaxguide import api
 from jaxguide import cli
-from jaxguide.study import studies
 from jaxguide.analysis import rerun
-from jaxguide.study import sweep
+from jaxguide.study import chunks, parse, rundir, runner, schema, table, toml_io
 from jaxguide.model import theory
 from jaxguide.model.metrics import METRIC_NAMES
 from jaxguide.sim.validation import InputError
@@ -57,7 +56,7 @@ def make_plan(raw=None, **changes):
     raw.update(changes)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return studies.expand(studies.load_study(raw))
+        return table.expand(parse.load_study(raw))
 
 
 def frames_identical(a: pd.DataFrame, b: pd.DataFrame) -> None:
@@ -70,7 +69,7 @@ def run_dir(tmp_path_factory):
     """One sweep on disk through the CLI (chunk 4: 4 chunks, the last padded)."""
     d = tmp_path_factory.mktemp("sweep") / "run"
     f = d.parent / "study.toml"
-    f.write_text(studies.dumps_toml(STUDY))
+    f.write_text(toml_io.dumps_toml(STUDY))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert cli.main(["sweep", str(f), "--out", str(d), "--chunk", "4"]) == 0
@@ -82,26 +81,26 @@ def run_dir(tmp_path_factory):
 
 def test_identical_for_chunk_sizes_and_padding():
     plan = make_plan()
-    ref = sweep.run_plan(plan, chunk=1)                  # every engagement alone, no padding
+    ref = runner.run_plan(plan, chunk=1)                  # every engagement alone, no padding
     assert len(ref) == 15 and ref["status"].eq("ok").any()
     # the table is the plan's, row for row (inputs, labels, grid values)
-    for c in ["id", "cell", "sample", "grid.K2", *studies.INPUT_COLUMNS]:
+    for c in ["id", "cell", "sample", "grid.K2", *schema.INPUT_COLUMNS]:
         np.testing.assert_array_equal(ref[c].to_numpy(), plan.table[c].to_numpy())
     for chunk in (7, 64):                                # 7+7+1 (padded to 7); 64 -> one chunk of 15
-        frames_identical(sweep.run_plan(plan, chunk=chunk), ref)
-    runner = sweep.ChunkRunner(plan.config, plan.study.seed)
-    frames_identical(sweep._compute_chunk(plan, runner, 64, 0), ref)   # 15 rows padded to 64
+        frames_identical(runner.run_plan(plan, chunk=chunk), ref)
+    chunk_runner = chunks.ChunkRunner(plan.config, plan.study.seed)
+    frames_identical(chunks.compute_chunk(plan, chunk_runner, 64, 0), ref)   # 15 rows padded to 64
 
 
 def test_one_compile_per_study():
     import jax
 
     plan = make_plan(sim={"tf": 1.37, "dt": 0.01})       # a config no other test compiles
-    runner = sweep.ChunkRunner(plan.config, plan.study.seed)
+    chunk_runner = chunks.ChunkRunner(plan.config, plan.study.seed)
     with jax.log_compiles(True):
         for j in range(4):                               # 4 chunks of 4, the last padded
-            sweep._compute_chunk(plan, runner, 4, j)
-    assert runner.compiles == 1
+            chunks.compute_chunk(plan, chunk_runner, 4, j)
+    assert chunk_runner.compiles == 1
 
 
 # ---------------------------------------------------------------- storage and resume
@@ -119,11 +118,59 @@ def test_run_directory_contents(run_dir):
     assert meta["status"] == "complete" and meta["compiles"] <= 1
     df = pd.read_parquet(run_dir / "results.parquet")
     assert len(df) == 15 and list(df["id"]) == list(range(15))
-    for c in ("status", *METRIC_NAMES, *sweep.SS_COLUMNS, "grid.K2", *studies.INPUT_COLUMNS):
+    for c in ("status", *METRIC_NAMES, *chunks.SS_COLUMNS, "grid.K2", *schema.INPUT_COLUMNS):
         assert c in df.columns, c
     # results.parquet holds no wall-clock values: equal to an in-memory run
-    frames_identical(df, sweep.run_plan(make_plan(), chunk=15))
-    assert studies.load_study(run_dir / "study.toml").fingerprint() == make_plan().study.fingerprint()
+    frames_identical(df, runner.run_plan(make_plan(), chunk=15))
+    assert parse.load_study(run_dir / "study.toml").fingerprint() == make_plan().study.fingerprint()
+
+
+def test_load_run(run_dir, tmp_path):
+    """rundir.load_run: the study as parsed TOML, meta.json, the table, the grid columns the
+    sweep recorded; a missing or unreadable file is an InputError naming it."""
+    import shutil
+    import tomllib
+
+    run = rundir.load_run(run_dir)
+    assert run.dir == run_dir and run.axes == ["grid.K2"] and run.name == "study"
+    assert run.study == tomllib.loads((run_dir / "study.toml").read_text())
+    # meta.json is strict JSON (non-finite values spelled null)
+    assert run.meta == json.loads((run_dir / "meta.json").read_text(),
+                                  parse_constant=lambda c: pytest.fail(f"meta.json holds {c}"))
+    assert run.df.equals(pd.read_parquet(run_dir / "results.parquet"))
+    for name in ("meta.json", "results.parquet", "study.toml"):
+        broken = tmp_path / name
+        shutil.copytree(run_dir, broken)
+        (broken / name).unlink()
+        with pytest.raises(InputError, match=name.replace(".", r"\.")):
+            rundir.load_run(broken)
+    (broken / "study.toml").write_text("[grid\n")
+    with pytest.raises(InputError, match=r"study\.toml"):
+        rundir.load_run(broken)
+
+
+def test_write_json_is_strict(tmp_path):
+    f = tmp_path / "x.json"
+    rundir.write_json(f, {"nan": float("nan"), "inf": math.inf, "f32": np.float32(1.5),
+                          "a": np.arange(2), "i": np.int64(3)})
+    assert json.loads(f.read_text(), parse_constant=pytest.fail) == {
+        "nan": None, "inf": None, "f32": 1.5, "a": [0, 1], "i": 3}
+
+
+def test_chunk_keys_are_fold_in_of_the_id():
+    """chunks uses draws.engagement_keys inside jit: the keys fold_in(key(seed), id), bit for bit."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxguide.sim.draws import engagement_keys
+
+    root = jax.random.key(12)
+    ids = jnp.asarray([0, 1, 7, 2**31 - 1], jnp.int32)
+    inline = jax.vmap(lambda i: jax.random.fold_in(root, i))(ids)
+    in_jit = jax.jit(engagement_keys)(root, ids)
+    np.testing.assert_array_equal(jax.random.key_data(in_jit), jax.random.key_data(inline))
+    np.testing.assert_array_equal(jax.random.key_data(engagement_keys(12, np.asarray(ids))),
+                                  jax.random.key_data(inline))
 
 
 def _sweep_cmd(study_file, out, *extra):
@@ -134,7 +181,7 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     raw = copy.deepcopy(STUDY)
     raw.update(samples=12, sim={"tf": 5.0, "dt": 0.01})   # 36 engagements, 18 chunks of 2
     f = tmp_path / "study.toml"
-    f.write_text(studies.dumps_toml(raw))
+    f.write_text(toml_io.dumps_toml(raw))
     out = tmp_path / "killed"
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     proc = subprocess.Popen(_sweep_cmd(f, out, "--chunk", "2"), env=env,
@@ -149,13 +196,13 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
             os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=60)
-    chunks = sorted((out / "chunks").glob("chunk_*.parquet"))
-    assert len(chunks) >= 2
+    chunk_files = sorted((out / "chunks").glob("chunk_*.parquet"))
+    assert len(chunk_files) >= 2
     # If the run got further than we wanted, interrupt it by hand: drop the merge and
     # half the chunks (a kill between chunk writes leaves exactly this).
     (out / "results.parquet").unlink(missing_ok=True)
-    if len(chunks) > 9:
-        for p in chunks[1::2]:
+    if len(chunk_files) > 9:
+        for p in chunk_files[1::2]:
             p.unlink()
     (out / "chunks" / ".chunk_000003.parquet.tmp-99999").write_bytes(b"partial")
     kept = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk_*.parquet")}
@@ -173,7 +220,7 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     # uninterrupted reference, in this process (other chunk size, other device count)
     ref_dir = tmp_path / "ref"
     plan = make_plan(raw)
-    sweep.run_plan(plan, out=ref_dir, chunk=2)
+    runner.run_plan(plan, out=ref_dir, chunk=2)
     a = pd.read_parquet(out / "results.parquet")
     b = pd.read_parquet(ref_dir / "results.parquet")
     frames_identical(a, b)
@@ -188,25 +235,25 @@ def test_resume_refuses_other_study_and_existing_dir(run_dir, tmp_path):
     other = copy.deepcopy(STUDY)
     other["grid"] = {"K2": [4.0, 15.0, 31.0]}
     with pytest.raises(InputError, match=r"--resume: the study differs .*differing: axes"):
-        sweep.run_plan(make_plan(other), out=run_dir, resume=True)
+        runner.run_plan(make_plan(other), out=run_dir, resume=True)
     with pytest.raises(InputError, match="already holds a sweep; pass --resume"):
-        sweep.run_plan(make_plan(), out=run_dir)
+        runner.run_plan(make_plan(), out=run_dir)
     with pytest.raises(InputError, match="--chunk: 5 differs"):
-        sweep.run_plan(make_plan(), out=run_dir, chunk=5, resume=True)
+        runner.run_plan(make_plan(), out=run_dir, chunk=5, resume=True)
     junk = tmp_path / "junk"
     junk.mkdir()
     (junk / "notes.txt").write_text("x")
     with pytest.raises(InputError, match="not a sweep directory"):
-        sweep.run_plan(make_plan(), out=junk)
+        runner.run_plan(make_plan(), out=junk)
 
 
 def test_resume_recomputes_corrupt_chunk(tmp_path):
     plan = make_plan()
     out = tmp_path / "r"
-    ref = sweep.run_plan(plan, out=out, chunk=4)
+    ref = runner.run_plan(plan, out=out, chunk=4)
     (out / "chunks" / "chunk_000002.parquet").write_bytes(b"not parquet")
     (out / "results.parquet").unlink()
-    df = sweep.run_plan(plan, out=out, resume=True)
+    df = runner.run_plan(plan, out=out, resume=True)
     assert df.attrs["run"]["chunks_computed"] == 1
     frames_identical(df, ref)
 
@@ -281,15 +328,30 @@ def test_rerun_errors(run_dir, tmp_path):
 def test_diverging_engagement_is_recorded_and_sweep_finishes():
     raw = copy.deepcopy(STUDY)
     raw.update(samples=2, grid={"K1": [0.008, 1000.0]})    # K1 = 1000: RK4 fast mode explodes
-    df = sweep.run_plan(make_plan(raw), chunk=4)
+    df = runner.run_plan(make_plan(raw), chunk=4)
     by = df.groupby("grid.K1")["status"].agg(set)
     assert by.loc[1000.0] == {"nonfinite"}
     assert "nonfinite" not in by.loc[0.008]
     bad = df[df["status"] == "nonfinite"]
     assert bad["nonfinite"].all() and not bad["ss_bound_holds"].any()
     assert not bad["ss_bound_corrected_holds"].any()
-    s = sweep.summarize(df)
+    s = runner.summarize(df)
     assert s["nonfinite"] == 2 and s["engagements"] == 4
+
+
+def test_summary_counts_failures_once():
+    """A non-finite engagement is a failure (metrics.failed) counted under nonfinite, not
+    also as a violation; ids and margins of non-finite rows are ignored."""
+    df = pd.DataFrame({
+        "id": [0, 1, 2, 3], "status": ["ok", "violated", "nonfinite", "nonfinite"],
+        "violated": [False, True, True, False], "nonfinite": [False, False, True, True],
+        "margin_min": [1.0, -0.5, -9.0, np.nan], "ss_bound_corrected": [0.1, np.nan, 0.1, 0.1],
+        "ss_bound_holds": [True, False, False, False], "ss_bound_corrected_holds": [True] * 4,
+        "k2_condition_met_tight": [True, True, False, False]})
+    s = runner.summarize(df)
+    assert (s["violations"], s["nonfinite"], s["violation_rate"]) == (1, 2, 0.25)
+    assert (s["worst_margin_min"], s["worst_margin_id"]) == (-0.5, 1)
+    assert s["ss_bound_corrected_applicable"] == 1 and s["ss_bound_holds_k2_tight"] == 0.5
 
 
 def test_grid_view_one_row_per_cell(run_dir):
@@ -307,7 +369,7 @@ def test_grid_view_one_row_per_cell(run_dir):
 
 def test_run_study_api(tmp_path):
     f = tmp_path / "s.toml"
-    f.write_text(studies.dumps_toml(STUDY))
+    f.write_text(toml_io.dumps_toml(STUDY))
     df = api.run_study(f, samples=2, chunk=4)
     assert len(df) == 6 and df.groupby("cell").size().tolist() == [2, 2, 2]
     frames_identical(df, api.run_study(copy.deepcopy({**STUDY, "samples": 2}), chunk=7))
@@ -315,7 +377,7 @@ def test_run_study_api(tmp_path):
 
 def test_cli_progress_and_summary(run_dir, tmp_path, capsys):
     f = tmp_path / "s.toml"
-    f.write_text(studies.dumps_toml(STUDY))
+    f.write_text(toml_io.dumps_toml(STUDY))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert cli.main(["sweep", str(f), "--out", str(tmp_path / "o"), "--chunk", "4",
@@ -326,7 +388,7 @@ def test_cli_progress_and_summary(run_dir, tmp_path, capsys):
                   "ss bound (printed)", "ss bound (corrected)"):
         assert words in cap.out
     # the stored study records the --samples override
-    assert studies.load_study(tmp_path / "o" / "study.toml").samples == 2
+    assert parse.load_study(tmp_path / "o" / "study.toml").samples == 2
 
 
 # ---------------------------------------------------------------- steady-state bounds
@@ -334,7 +396,7 @@ def test_cli_progress_and_summary(run_dir, tmp_path, capsys):
 
 def test_ss_columns_follow_theory(run_dir):
     df = pd.read_parquet(run_dir / "results.parquet")
-    hp = studies.params_from_table(df, host=True)
+    hp = table.params_from_table(df, host=True)
     delta = theory.delta_bound(hp)
     np.testing.assert_allclose(df["delta_bound"], delta)
     # |a_T| <= ||(0.2, 1, 1)|| + ||A w|| of the MT sinusoid, and ||d|| <= ||(0.5 + 0.3) * 1||
@@ -390,7 +452,7 @@ print("OK")
 def test_two_devices_bitwise_equal_one_device(tmp_path):
     """Chunks sharded over 2 host devices (7 rows padded to 8) give the 1-device bits."""
     f = tmp_path / "s.toml"
-    f.write_text(studies.dumps_toml(STUDY))
+    f.write_text(toml_io.dumps_toml(STUDY))
     env = dict(os.environ)
     # append to XLA_FLAGS: keep the AVX pin jaxguide put there on import
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
@@ -403,16 +465,16 @@ def test_two_devices_bitwise_equal_one_device(tmp_path):
     assert json.loads((d2 / "meta.json").read_text())["device"]["n_devices"] == 2
     assert (d2 / "results.parquet").read_bytes() == (d1 / "results.parquet").read_bytes()
     for j in range(3):
-        name = sweep.CHUNK_NAME.format(j)
+        name = rundir.CHUNK_NAME.format(j)
         assert (d2 / "chunks" / name).read_bytes() == (d1 / "chunks" / name).read_bytes()
     # and the bits of this process (its own device count)
-    frames_identical(pd.read_parquet(d2 / "results.parquet"), sweep.run_plan(make_plan(), chunk=15))
+    frames_identical(pd.read_parquet(d2 / "results.parquet"), runner.run_plan(make_plan(), chunk=15))
 
 
 def test_devices_option_resolves():
     import jax
 
-    assert sweep.resolve_devices(None) == tuple(jax.local_devices())
-    assert sweep.resolve_devices(1) == tuple(jax.local_devices()[:1])
+    assert chunks.resolve_devices(None) == tuple(jax.local_devices())
+    assert chunks.resolve_devices(1) == tuple(jax.local_devices()[:1])
     with pytest.raises(InputError, match="--devices"):
-        sweep.resolve_devices(jax.local_device_count() + 1)
+        chunks.resolve_devices(jax.local_device_count() + 1)

@@ -13,7 +13,7 @@ scripts, tests and threads, and display inline in Jupyter.  Pass ``ax`` /
 * :func:`plot_errors` — Fig. 4: ε(t) with the bounds −a and b (dashed), and
   the speed error V_P − V_d.
 * :func:`plot_controls` — Fig. 5: a^r, a^γ, a^χ.  The first command is a
-  spike of order 10³ m/s² (α ≈ −830 m/s at ε(0) ≈ 9 m, ERRATA "Numerics"),
+  spike of order 10³ m/s² (α ≈ −830 m/s at ε(0) ≈ 9 m, docs/errata.md, "Numerics"),
   so by default the y-axis is symmetric-log, linear within ±``linthresh``;
   ``yscale="clip"`` instead uses a linear axis clipped to the range after
   the initial transient, with the clipped peak written in the panel.

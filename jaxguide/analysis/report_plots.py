@@ -1,6 +1,8 @@
-"""Figures of Monte Carlo results: grid heatmaps, CDFs, histograms, scatter, Pareto.
+"""Figures of per-cell results: grid heatmaps, line and bar plots, violation maps, Pareto.
 
-Used by :mod:`jaxguide.analysis.report`, the CLI and the notebooks.  Like
+The figures over engagements (CDFs, histograms, scatter, overlays) are in
+:mod:`jaxguide.analysis.distribution_plots`.  Used by the report
+(:mod:`jaxguide.analysis.report_render`) and the notebooks.  Like
 :mod:`jaxguide.analysis.plots`, every function builds a :class:`matplotlib.figure.Figure`
 without pyplot (no global state; safe in threads and tests; shows inline in
 Jupyter), returns it, and saves a PNG when given ``path``.
@@ -11,7 +13,7 @@ Inputs are plain tables:
   ``results.parquet``: metrics such as ``eps_min``, ``margin_min``,
   ``eps_ss``, bounds ``a``, ``b`` …), or
 * a *cell table* (one row per grid cell: the grid-axis columns plus
-  per-cell statistics, :func:`jaxguide.analysis.report.cell_table`).
+  per-cell statistics, :func:`jaxguide.analysis.cells.cell_table`).
 
 Edge cases are drawn, not raised: no violations, all violations, a single
 grid axis (line plot), no grid axis (one bar), NaN rows (skipped and
@@ -125,12 +127,6 @@ def _empty(ax, msg: str) -> None:
             color="0.3", bbox=dict(fc="0.95", ec="0.7"))
     ax.set_xticks([])
     ax.set_yticks([])
-
-
-def _scalar_or_none(v):
-    """The single value of a column if it is constant (finite), else None."""
-    u = np.unique(_num(v)[np.isfinite(_num(v))]) if np.size(v) else np.array([])
-    return float(u[0]) if u.size == 1 else None
 
 
 # -------------------------------------------------------------- grid views
@@ -373,7 +369,7 @@ def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, la
     """Dispatch on the number of grid axes: 0 → bars, 1 → line (``refs``:
     dashed reference curves), 2 → heatmap, 3 → one heatmap panel per value of
     the third axis.  (For more axes pass
-    the marginal cell table over the first three; :func:`jaxguide.analysis.report.cell_table`
+    the marginal cell table over the first three; :func:`jaxguide.analysis.cells.cell_table`
     computes it.)"""
     axes = list(axes)
     if len(axes) == 0:
@@ -456,213 +452,7 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
     return _finish(fig, path)
 
 
-# -------------------------------------------------------------- distributions
-
-def finite_rows(df: pd.DataFrame) -> tuple[pd.DataFrame, int]:
-    """Rows whose state stayed finite (``nonfinite`` False), and how many were dropped.
-
-    A non-finite engagement's metrics froze at its last finite sample (often
-    astronomically large just before the blow-up), so distributions leave it out.
-    """
-    if "nonfinite" not in df or not len(df):
-        return df, 0
-    bad = df["nonfinite"].astype(bool).to_numpy()
-    return df[~bad], int(bad.sum())
-
-
-def _dropped_note(n: int) -> str:
-    return f" ({n} non-finite engagement{'s' if n != 1 else ''} left out)" if n else ""
-
-
-def _bounds_of(df: pd.DataFrame, a=None, b=None):
-    """(a, b, normalized): scalar bounds if constant, else normalize ε by them."""
-    a = a if a is not None else (_scalar_or_none(df["a"]) if "a" in df else None)
-    b = b if b is not None else (_scalar_or_none(df["b"]) if "b" in df else None)
-    normalized = (a is None or b is None) and "a" in df and "b" in df
-    return a, b, normalized
-
-
-@_styled
-def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = None,
-                  title: str | None = None, path=None) -> Figure:
-    """Empirical CDFs of ``eps_min`` and ``eps_max`` with −a and b marked.
-
-    If the bounds differ between engagements (a swept bound) ε_min is shown
-    as ε_min/a and ε_max as ε_max/b, with the bounds at −1 and +1.
-    """
-    from jaxguide.analysis.stats import ecdf
-
-    fig = Figure(figsize=(10.5, 4.4), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
-    a, b, normalized = _bounds_of(df, a, b)
-    df, dropped = finite_rows(df)
-    if not len(df):
-        _empty(ax1, "no engagements")
-        _empty(ax2, "no engagements")
-        return _finish(fig, path)
-    lo, hi = _num(df["eps_min"]), _num(df["eps_max"])
-    if normalized:
-        lo, hi = lo / _num(df["a"]), hi / _num(df["b"])
-        a_mark, b_mark, unit = 1.0, 1.0, ""
-    else:
-        a_mark, b_mark, unit = a, b, " (m)"
-    panels = ((ax1, lo, r"$\epsilon_{min}$" + ("/a" if normalized else ""),
-               None if a_mark is None else -a_mark, "−a", "tab:red"),
-              (ax2, hi, r"$\epsilon_{max}$" + ("/b" if normalized else ""), b_mark, "b", "k"))
-    for ax, vals, name, mark, mark_name, colour in panels:
-        x, F = ecdf(vals)
-        nbad = int(np.sum(~np.isfinite(vals)))
-        if x.size:
-            ax.step(np.concatenate([[x[0]], x]), np.concatenate([[0.0], F]), where="post",
-                    color="tab:blue", lw=1.5, label=f"ECDF (n = {x.size})")
-        else:
-            _empty(ax, "no finite values")
-        if mark is not None:
-            ax.axvline(mark, color=colour, ls="--", lw=1.3,
-                       label=f"{mark_name} = {mark:g}" + ("" if normalized else " m"))
-        ax.set_xlabel(name + unit)
-        ax.set_ylabel("fraction of engagements ≤ x")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best")
-        ax.set_title(f"{name}" + (f" ({nbad} non-finite left out)" if nbad else ""))
-    fig.suptitle((title or "extremes of the range error ε over each engagement") + _dropped_note(dropped))
-    return _finish(fig, path)
-
-
-@_styled
-def plot_margin_hist(df: pd.DataFrame, bins: int = 40, title: str | None = None,
-                     path=None) -> Figure:
-    """Histogram of ``margin_min`` = min over time of min(b − ε, ε + a); ≤ 0 is a violation."""
-    fig = Figure(figsize=(7.5, 4.4), layout="constrained")
-    ax = fig.subplots()
-    df, dropped = finite_rows(df)
-    v = _num(df["margin_min"]) if len(df) else np.array([])
-    fin = v[np.isfinite(v)]
-    if not fin.size:
-        _empty(ax, "no finite margin_min")
-        return _finish(fig, path)
-    lo, hi = float(fin.min()), float(fin.max())
-    if hi - lo < 1e-9:
-        lo, hi = lo - 0.5, hi + 0.5
-    edges = np.linspace(min(lo, 0.0) if lo < 0 else lo, hi, bins + 1)
-    ok, bad = fin[fin > 0], fin[fin <= 0]
-    ax.hist(ok, bins=edges, color="tab:blue", alpha=0.85, label=f"safe ({ok.size})")
-    if bad.size:
-        ax.hist(bad, bins=edges, color="tab:red", alpha=0.85, label=f"violated ({bad.size})")
-    if lo <= 0 <= hi or bad.size:
-        ax.axvline(0.0, color="tab:red", ls="--", lw=1.2, label="boundary (margin 0)")
-    ax.set_yscale("log")
-    ax.set_xlabel("worst margin to the safe-set boundary, min(b − ε, ε + a) (m)")
-    ax.set_ylabel("engagements")
-    ax.set_title((title or "distribution of the worst margin") + _dropped_note(dropped + int(v.size - fin.size)))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best")
-    return _finish(fig, path)
-
-
-@_styled
-def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
-        ("ss_bound_printed", "printed bound"), ("ss_bound_corrected", "corrected bound")),
-        title: str | None = None, floor: float | None = None, path=None) -> Figure:
-    """Measured ``eps_ss`` against the predicted steady-state bound (log–log) with y = x.
-
-    Points above the diagonal break the bound.  Zero or negative values
-    (e.g. a bound of 0 when Δ = 0) cannot sit on a log axis: they are drawn
-    at ``floor`` (default: half the smallest positive value) with a hollow
-    marker and counted in the legend.  Non-finite engagements are left out;
-    an undefined (NaN) bound leaves the point out of that series.
-    """
-    fig = Figure(figsize=(6.8, 6.0), layout="constrained")
-    ax = fig.subplots()
-    df, dropped = finite_rows(df)
-    present = [(c, lab) for c, lab in bound_cols if c in df]
-    if not len(df) or "eps_ss" not in df or not present:
-        _empty(ax, "no eps_ss / bound columns")
-        return _finish(fig, path)
-    y = _num(df["eps_ss"])
-    if floor is None:
-        pos = [y[y > 0]] + [_num(df[c])[_num(df[c]) > 0] for c, _ in present]
-        pos = np.concatenate(pos)
-        floor = float(pos.min()) / 2 if pos.size else 1e-4
-    allv = [y]
-    markers = ("o", "s", "^")
-    colours = ("tab:blue", "tab:orange", "tab:green")
-    for (col, lab), mk, colour in zip(present, markers, colours):
-        x = _num(df[col])
-        ok = np.isfinite(x) & np.isfinite(y)
-        xc, yc = np.maximum(x[ok], floor), np.maximum(y[ok], floor)
-        at_floor = (x[ok] <= floor) | (y[ok] <= floor)
-        holds = y[ok] <= x[ok]
-        frac = holds.mean() if ok.any() else math.nan
-        ax.scatter(xc[~at_floor], yc[~at_floor], s=10, marker=mk, color=colour, alpha=0.5,
-                   label=f"{lab}: holds in {frac:.1%} of {ok.sum()}")
-        if at_floor.any():
-            ax.scatter(xc[at_floor], yc[at_floor], s=22, marker=mk, facecolor="none",
-                       edgecolor=colour, label=f"{lab}: {at_floor.sum()} at floor {floor:.2g} m (value ≤ 0)")
-        allv.append(xc)
-    fin = np.concatenate([np.maximum(v[np.isfinite(v)], floor) for v in allv])
-    lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (floor, 1.0)
-    lo, hi = lo / 2, hi * 2
-    ax.plot([lo, hi], [lo, hi], "k--", lw=1.0, label="y = x (bound met with equality)")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlim(lo, hi)
-    ax.set_ylim(lo, hi)
-    ax.set_xlabel("predicted steady-state bound (m)")
-    ax.set_ylabel(r"measured $\epsilon_{ss}$ = mean $|\epsilon|$ over the last window (m)")
-    ax.set_title((title or "steady-state error vs the predicted bound") + ("\n" if dropped else "")
-                 + _dropped_note(dropped).strip())
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(loc="upper left", fontsize=9)
-    return _finish(fig, path)
-
-
-# -------------------------------------------------------------- worst cases, Pareto
-
-@_styled
-def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None, b: float | None,
-                       title: str | None = None, path=None) -> Figure:
-    """ε(t) of several engagements in one panel, with −a and b (the worst cases).
-
-    Args:
-        runs: ``(label, trajectory table)`` pairs (columns ``t, eps``; see
-            :func:`jaxguide.sim.trajectory.to_frame`).
-    """
-    fig = Figure(figsize=(9.0, 5.0), layout="constrained")
-    ax = fig.subplots()
-    if not runs:
-        _empty(ax, "no engagements")
-        return _finish(fig, path)
-    cmap = mpl.colormaps["tab10"]
-    lo_all, hi_all = [], []
-    for i, (lab, tr) in enumerate(runs):
-        t, e = _num(tr["t"]), _num(tr["eps"])
-        ax.plot(t, e, lw=1.1, color=cmap(i % 10), label=lab)
-        if np.isfinite(e).any():
-            lo_all.append(np.nanmin(e))
-            hi_all.append(np.nanmax(e))
-    if b is not None:
-        ax.axhline(b, color="k", ls="--", lw=1.2, label=f"$b$ = {b:g} m")
-    if a is not None:
-        ax.axhline(-a, color="tab:red", ls="--", lw=1.2, label=f"$-a$ = {-a:g} m")
-    ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
-    if lo_all:
-        span = 3.0 * max(a or 0.0, b or 0.0, 1.0)
-        lo = max(min(min(lo_all), -(a or 0.0)), -span)
-        hi = min(max(max(hi_all), b or 0.0), span)
-        pad = 0.08 * (hi - lo if hi > lo else 1.0)
-        ax.set_ylim(lo - pad, hi + pad)
-        if min(lo_all) < -span or max(hi_all) > span:
-            ax.text(0.01, 0.02, f"y clipped to ±{span:g} m (diverging runs)", transform=ax.transAxes,
-                    fontsize=9, color="0.3")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel(r"$\epsilon = r - r_d$ (m)")
-    ax.set_title(title or "range error of the worst engagements")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=9, ncols=2)
-    return _finish(fig, path)
-
+# -------------------------------------------------------------- Pareto
 
 @_styled
 def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_label: str,

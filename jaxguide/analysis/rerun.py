@@ -1,10 +1,14 @@
-"""Re-running one engagement with its full trajectory, and the file it can be saved to.
+"""One engagement's directory of files, and re-running one engagement into it.
 
-:func:`rerun_sweep_engagement` re-simulates engagement ``id`` of a sweep from
-its results row and compares the metrics with the stored ones (bitwise, or
-within :data:`RERUN_RTOL` / :data:`RERUN_ATOL`); :func:`save_engagement` /
-:func:`load_engagement` / :func:`rerun_saved` do the same for a single
-engagement saved as ``.npz`` (the falsifier's worst cases).
+write_engagement_dir is the one writer of an engagement directory
+(metrics.json, trajectory.parquet and the three figures trajectory_3d.png,
+errors.png, controls.png), used by jaxguide simulate and reproduce
+(jaxguide.analysis.reproduce), by rerun_sweep_engagement and by rerun_saved.
+
+rerun_sweep_engagement re-simulates engagement id of a sweep from its results
+row and compares the metrics with the stored ones (bitwise, or within
+RERUN_RTOL / RERUN_ATOL); save_engagement, load_engagement and rerun_saved do
+the same for a single engagement saved as .npz (the falsifier's worst cases).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
@@ -24,13 +29,58 @@ from jaxguide.analysis import plots
 from jaxguide.model.metrics import METRIC_NAMES
 from jaxguide.model.params import EngagementParams, SimConfig, TargetSpec
 from jaxguide.sim import trajectory
+from jaxguide.sim.draws import engagement_keys
+from jaxguide.sim.trajectory import BOOL_METRICS
 from jaxguide.sim.validation import InputError
-from jaxguide.study import studies
-from jaxguide.study.sweep import BOOL_METRICS, SS_COLUMNS, RunDir, _write_json, _x64
+from jaxguide.study.chunks import SS_COLUMNS
+from jaxguide.study.parse import load_study
+from jaxguide.study.rundir import RunDir, write_json, x64_enabled
+from jaxguide.study.schema import INPUT_COLUMNS
+from jaxguide.study.table import row_params
 
 RERUN_RTOL = 1e-4
 RERUN_ATOL = 1e-5
 
+FIGURES = ("trajectory_3d.png", "errors.png", "controls.png")
+ENGAGEMENT_FILES = ("trajectory.parquet", "metrics.json", *FIGURES)
+
+
+# --------------------------------------------------------------------- the directory
+
+def engagement_files(figures: bool = True) -> list[str]:
+    """The names write_engagement_dir writes, in the order it writes them."""
+    return list(ENGAGEMENT_FILES if figures else ENGAGEMENT_FILES[:2])
+
+
+def write_engagement_dir(out, traj_df: pd.DataFrame, bounds, title: str, record: dict,
+                         figures: bool = True) -> list[str]:
+    """Write one engagement's files into out (created).
+
+    Args:
+        out: the directory.
+        traj_df: the trajectory table (jaxguide.sim.trajectory.to_frame),
+            written as trajectory.parquet without its index.
+        bounds: (a, b) or a Bounds, for the dashed lines of errors.png.
+        title: the figures' title.
+        record: the metrics.json content, written as indented strict JSON
+            (jaxguide.sim.jsonio: non-finite floats as null).
+        figures: also write trajectory_3d.png, errors.png, controls.png.
+
+    Returns:
+        the names of the files written (engagement_files).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    traj_df.to_parquet(out / "trajectory.parquet", index=False)
+    write_json(out / "metrics.json", record)
+    if figures:
+        plots.plot_trajectory_3d(traj_df, title=title, path=out / "trajectory_3d.png")
+        plots.plot_errors(traj_df, bounds, title=title, path=out / "errors.png")
+        plots.plot_controls(traj_df, title=title, path=out / "controls.png")
+    return engagement_files(figures)
+
+
+# --------------------------------------------------------------------- comparing and re-running
 
 def _bits(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x)
@@ -66,61 +116,58 @@ def compare_metrics(stored: dict, rerun: dict, dtype) -> dict:
     return {"equal": verdict, "rtol": RERUN_RTOL, "atol": RERUN_ATOL, "metrics": per}
 
 
+def _sweep_row(rd: RunDir, meta: dict, eid: int) -> pd.DataFrame:
+    """The one-row results table of engagement eid (from results.parquet, else its chunk)."""
+    N = int(meta["n_engagements"])
+    if not (isinstance(eid, int) and 0 <= eid < N):
+        raise InputError(f"--id: {eid!r} is out of range; allowed: 0 <= id < {N}")
+    if rd.results.exists():
+        return pd.read_parquet(rd.results, filters=[("id", "=", eid)])
+    path = rd.chunk(eid // int(meta["chunk"]))
+    if not path.exists():
+        raise InputError(f"--id: engagement {eid} has not been computed yet (no {path.name})")
+    df = pd.read_parquet(path)
+    return df[df["id"] == eid]
+
+
+def _item(v):
+    return v.item() if hasattr(v, "item") else v
+
+
 def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_stride: int = 1) -> dict:
-    """Re-simulate engagement ``eid`` of a sweep with its full trajectory.
+    """Re-simulate engagement eid of a sweep with its full trajectory.
 
     Rebuilds the engagement's parameters from its results row, simulates it
-    with ``fold_in(key(seed), id)`` and ``save_stride`` (1 = every step),
-    writes ``trajectory.parquet``, ``metrics.json`` and (``figures``) the
-    three PNGs, and compares the metrics with the stored row.
+    with its key (jaxguide.sim.draws.engagement_keys) and save_stride (1 =
+    every step), writes trajectory.parquet, metrics.json and (figures) the
+    three PNGs (write_engagement_dir), and compares the metrics with the
+    stored row.
 
     Returns:
-        the ``metrics.json`` content (``comparison.equal`` is ``"bitwise"``,
-        ``"tolerance"`` or ``"mismatch"``).
+        the metrics.json content (comparison.equal is "bitwise", "tolerance"
+        or "mismatch").
     """
     rd = RunDir(run_dir)
     if not rd.meta.exists():
         raise InputError(f"RUN_DIR: {str(rd.path)!r} is not a sweep directory (no meta.json)")
     meta = rd.read_meta()
-    if bool(meta.get("x64")) != _x64():
+    if bool(meta.get("x64")) != x64_enabled():
         raise InputError(f"--x64: the sweep in {str(rd.path)!r} ran with x64 = {meta.get('x64')}; "
                          "rerun with the same precision" + (" (pass --x64)" if meta.get("x64") else ""))
-    study = studies.load_study(rd.study)
-    N = int(meta["n_engagements"])
-    if not (isinstance(eid, int) and 0 <= eid < N):
-        raise InputError(f"--id: {eid!r} is out of range; allowed: 0 <= id < {N}")
-    if rd.results.exists():
-        df = pd.read_parquet(rd.results, filters=[("id", "=", eid)])
-    else:
-        path = rd.chunk(eid // int(meta["chunk"]))
-        if not path.exists():
-            raise InputError(f"--id: engagement {eid} has not been computed yet (no {path.name})")
-        df = pd.read_parquet(path)
-        df = df[df["id"] == eid]
+    study = load_study(rd.study)
+    df = _sweep_row(rd, meta, eid)
     row = df.iloc[0]
-    params = studies.row_params(df.iloc[[0]])
+    params = row_params(df.iloc[[0]])
     config = dataclasses.replace(study.config(bool(meta["random_inputs"])), save_stride=int(save_stride))
-    key = jax.random.fold_in(jax.random.key(study.seed), eid)
+    key = engagement_keys(study.seed, [eid])[0]
     t0 = time.perf_counter()
     m, traj_df = trajectory.run_single(params, config, key=key, warn=False)
     wall = time.perf_counter() - t0
-    dtype = np.float64 if _x64() else np.float32
     stored = {k: row[k] for k in METRIC_NAMES}
-    comparison = compare_metrics(stored, m, dtype)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    traj_df.to_parquet(out / "trajectory.parquet", index=False)
-    files = ["trajectory.parquet", "metrics.json"]
-    if figures:
-        label = f"{study.name} id {eid}"
-        plots.plot_trajectory_3d(traj_df, title=label, path=out / "trajectory_3d.png")
-        plots.plot_errors(traj_df, (float(row["a"]), float(row["b"])), title=label,
-                          path=out / "errors.png")
-        plots.plot_controls(traj_df, title=label, path=out / "controls.png")
-        files += ["trajectory_3d.png", "errors.png", "controls.png"]
-    inputs = {c: (row[c].item() if hasattr(row[c], "item") else row[c])
+    comparison = compare_metrics(stored, m, np.float64 if x64_enabled() else np.float32)
+    inputs = {c: _item(row[c])
               for c in ["id", "cell", "sample", *[c for c in df.columns if c.startswith("grid.")],
-                        *studies.INPUT_COLUMNS, "guidance_period_steps"]}
+                        *INPUT_COLUMNS, "guidance_period_steps"]}
     doc = {
         "id": eid, "run_dir": str(rd.path), "study": study.name, "seed": study.seed,
         "status": str(row["status"]), "save_stride": int(save_stride), "wall_s": wall,
@@ -128,16 +175,16 @@ def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_st
         "stored": trajectory.jsonable({k: (bool(v) if k in BOOL_METRICS else float(v))
                                        for k, v in stored.items()}),
         "comparison": comparison,
-        "steady_state": trajectory.jsonable({k: (row[k].item() if hasattr(row[k], "item") else row[k])
-                                             for k in SS_COLUMNS}),
-        "inputs": trajectory.jsonable(inputs), "files": files,
+        "steady_state": trajectory.jsonable({k: _item(row[k]) for k in SS_COLUMNS}),
+        "inputs": trajectory.jsonable(inputs), "files": engagement_files(figures),
     }
-    _write_json(out / "metrics.json", doc)
+    write_engagement_dir(out, traj_df, (float(row["a"]), float(row["b"])), f"{study.name} id {eid}",
+                         doc, figures=figures)
     return doc
 
 
 def save_engagement(path, params: EngagementParams, config: SimConfig, extra: dict | None = None):
-    """``path`` (.npz): every param leaf by its pytree path, the config and ``extra`` as JSON."""
+    """Save to path (.npz): every param leaf by its pytree path, the config and extra as JSON."""
     flat, _ = jax.tree_util.tree_flatten_with_path(params)
     arrs = {jax.tree_util.keystr(k): np.asarray(v) for k, v in flat}
     meta = dict(config=dataclasses.asdict(config), **(extra or {}))
@@ -145,7 +192,7 @@ def save_engagement(path, params: EngagementParams, config: SimConfig, extra: di
 
 
 def load_engagement(path):
-    """(params, config, extra) saved by :func:`save_engagement`."""
+    """(params, config, extra) saved by save_engagement."""
     z = np.load(path)
     meta = json.loads(str(z["__meta__"]))
     config = SimConfig(**meta.pop("config"))
@@ -158,20 +205,9 @@ def load_engagement(path):
 
 
 def rerun_saved(path, out) -> dict:
-    """Re-simulate a saved engagement: metrics.json, trajectory.parquet and the three figures."""
+    """Re-simulate a saved engagement into out: metrics.json, trajectory.parquet, three figures."""
     params, config, meta = load_engagement(path)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     m, df = trajectory.run_single(params, config, warn=False)
-    df.to_parquet(out / "trajectory.parquet")
-    title = f"worst case ({meta.get('method', '?')})"
-    plots.plot_trajectory_3d(df, title=title, path=out / "trajectory_3d.png")
-    plots.plot_errors(df, params.bounds, title=title, path=out / "errors.png")
-    plots.plot_controls(df, title=title, path=out / "controls.png")
-    (out / "metrics.json").write_text(json.dumps(trajectory.jsonable(m), indent=2))
-    import matplotlib.pyplot as plt  # noqa: only here: figures are closed after a rerun
-    plt.close("all")
+    write_engagement_dir(out, df, params.bounds, f"worst case ({meta.get('method', '?')})", m)
+    plt.close("all")   # as before a rerun ends: no pyplot figure left open (plots itself uses none)
     return m
-
-
-# --------------------------------------------------------------------- sensitivities

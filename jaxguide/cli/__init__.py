@@ -1,8 +1,11 @@
 """The ``jaxguide`` command: a thin dispatcher over the library.
 
-Each sub-command lives in its own module exposing ``register(subparsers)``,
-which adds a parser whose ``func(args) -> int`` does the work.  Invalid input
-(:class:`~jaxguide.sim.validation.InputError`) prints one line and exits with 2.
+Each sub-command lives in its own module exposing register(subparsers), which
+adds a parser whose func(args) -> int checks the arguments (jaxguide.cli.args),
+calls the library and prints.  The command modules import the library only
+inside those functions, so building the parser (jaxguide --help, argparse
+errors) does not import JAX.  Invalid input (jaxguide.sim.validation.InputError)
+prints one line and exits with 2.
 """
 
 from __future__ import annotations
@@ -12,14 +15,15 @@ import importlib
 import sys
 import warnings
 
-COMMAND_MODULES = ("jaxguide.cli.simulate", "jaxguide.cli.sweep", "jaxguide.cli.report",
-                   "jaxguide.cli.bench", "jaxguide.cli.falsify")
+COMMAND_MODULES = ("jaxguide.cli.simulate", "jaxguide.cli.reproduce", "jaxguide.cli.sweep",
+                   "jaxguide.cli.rerun", "jaxguide.cli.report", "jaxguide.cli.bench",
+                   "jaxguide.cli.falsify")
 
 
 def _enable_x64_early(argv) -> None:
     # jax_enable_x64 must be set before any array is created.
     if "--x64" in argv:
-        import jax
+        import jax  # lazy: only for --x64, so --help does not import JAX
 
         jax.config.update("jax_enable_x64", True)
 
@@ -35,10 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     _enable_x64_early(argv)
-    from jaxguide.sim.validation import GuaranteeWarning, InputError
-
     parser = build_parser()
     args = parser.parse_args(argv)
+    from jaxguide.sim.validation import GuaranteeWarning, InputError  # lazy: keeps --help fast
+
     warnings.simplefilter("always", GuaranteeWarning)
     warnings.formatwarning = lambda msg, cat, *a, **k: f"jaxguide: warning: {msg}\n"
     try:

@@ -1,4 +1,4 @@
-"""``python -m jaxguide.cli``: the same entry point as the ``jaxguide`` command."""
+"""python -m jaxguide.cli: the same entry point as the jaxguide command."""
 import sys
 
 from jaxguide.cli import main

@@ -1,8 +1,8 @@
 """``jaxguide bench``: engagement-steps per second of the batch simulator on this machine.
 
-Runs the fixed benchmark workload of :mod:`jaxguide.sim.workload` (paper CVT
+Runs the fixed benchmark workload of jaxguide.sim.workload (paper CVT
 geometry, bounded random body-frame target maneuvers, RK4, the corrected law
-with the exact sign) and prints the rate; ``--json`` prints one JSON object.
+with the exact sign) and prints the rate; --json prints one JSON object.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 
-from jaxguide.sim.validation import InputError
+from jaxguide.cli import args as checks
 
 
 def register(subparsers) -> None:
@@ -29,20 +29,18 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    if args.batch < 1:
-        raise InputError(f"batch: {args.batch} is out of range; allowed: >= 1")
+    checks.check_min("batch", args.batch)
     if not (math.isfinite(args.dt) and args.dt > 0):
-        raise InputError(f"dt: {args.dt!r} is out of range; allowed: dt > 0 s")
+        raise checks.out_of_range("dt", repr(args.dt), "dt > 0 s")
     if not (math.isfinite(args.tf) and args.tf >= args.dt):
-        raise InputError(f"tf: {args.tf!r} is out of range; allowed: tf >= dt")
-    if args.repeats < 1:
-        raise InputError(f"repeats: {args.repeats} is out of range; allowed: >= 1")
-    if args.devices is not None and args.devices < 1:
-        raise InputError(f"devices: {args.devices} is out of range; allowed: >= 1")
-    from jaxguide.sim import workload as bench
+        raise checks.out_of_range("tf", repr(args.tf), "tf >= dt")
+    checks.check_min("repeats", args.repeats)
+    if args.devices is not None:
+        checks.check_min("devices", args.devices)
+    from jaxguide.sim import workload as bench  # lazy: keeps --help and argument errors fast
 
     bench.configure_cpu_devices(args.devices)  # no effect once the backend is up
-    import jax
+    import jax  # lazy: after configure_cpu_devices, which must precede JAX's backend
 
     devices = jax.local_devices()
     if args.devices is not None:

@@ -1,4 +1,4 @@
-"""``jaxguide falsify``: worst-case target maneuver search (:mod:`jaxguide.analysis.falsify`).
+"""``jaxguide falsify``: worst-case target maneuver search (jaxguide.analysis.worst_case).
 
     jaxguide falsify --scenario MT --plant kinematic --amax 1,3,3 --out runs/falsify
     jaxguide falsify STUDY.toml --out DIR          # the study's base engagement
@@ -16,7 +16,7 @@ profile vs plain MC, N samples each).
     jaxguide falsify --tune-gains --scenario MT --tf 10 --tune-steps 20 --out DIR
 
 ``--tune-gains``: gradient-guided gain tuning instead of the search
-(:func:`jaxguide.analysis.falsify.tune_gains`): Adam ascent of the batch soft-min of the
+(jaxguide.analysis.tuning.tune_gains): Adam ascent of the batch soft-min of the
 soft margin over log-gains (``--tune-names``, default K1,K2), minus a penalty on
 mean effort above ``--effort-budget``; the batch is the zero maneuver plus
 ``--tune-batch`` − 1 random bang-bang target profiles.  Writes ``tuning.csv``
@@ -27,19 +27,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-from pathlib import Path
 
-from jaxguide.sim.validation import InputError
-
-
-def _vec(s: str):
-    parts = [float(x) for x in s.split(",")]
-    if len(parts) == 1:
-        parts = parts * 3
-    if len(parts) != 3 or not all(math.isfinite(x) and x >= 0 for x in parts):
-        raise InputError(f"--amax: {s!r}; allowed: one or three comma-separated numbers >= 0")
-    return tuple(parts)
+from jaxguide.cli import args as checks
 
 
 def register(sub) -> None:
@@ -80,120 +69,49 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _base(args):
-    from jaxguide.analysis import falsify, rerun
-    from jaxguide.study import studies
-    amax = _vec(args.amax)
-    if args.study:
-        st = studies.load_study(args.study, samples=1)
-        plan = studies.expand(st, warn=False)
-        base = studies.row_params(plan.table.iloc[:1])
-        params, config = falsify.setup(base, amax, args.points, args.tf, args.dt,
-                                       plan.config.law, plan.config.integrator)
-    else:
-        params, config = falsify.scenario_setup(args.scenario, args.plant, amax, args.points,
-                                                args.tf, args.dt, args.phi)
-    import dataclasses
-    if args.K2 is not None:
-        params = params.replace(gains=dataclasses.replace(params.gains, K2=params.gains.K2 * 0 + args.K2))
-    if args.b is not None:
-        params = params.replace(bounds=dataclasses.replace(params.bounds, b=params.bounds.b * 0 + args.b))
-    return params, config
+def _check(args) -> tuple:
+    """The search's and the tuning's flags checked, in the order the command reports them."""
+    if args.points < 1 or args.starts < 1 or args.iters < 1:
+        raise checks.input_error("--points, --starts, --iters: allowed: >= 1")
+    amax = checks.check_vec3("--amax", args.amax)
+    if not args.tune_gains:
+        return amax, ()
+    from jaxguide.analysis.tuning import TUNE_NAMES  # lazy: keeps --help fast (imports JAX)
+
+    if args.tune_steps < 0 or args.tune_batch < 1:
+        raise checks.input_error("--tune-steps: allowed: >= 0; --tune-batch: allowed: >= 1")
+    names = checks.check_names("--tune-names", args.tune_names, TUNE_NAMES)
+    if args.effort_budget is not None and not args.effort_budget > 0:
+        raise checks.input_error(f"--effort-budget: {args.effort_budget:g}; allowed: > 0")
+    return amax, names
 
 
 def run(args) -> int:
-    import numpy as np
-    import pandas as pd
+    from jaxguide.analysis import falsify_run, rerun  # lazy: keeps --help fast (imports JAX)
 
-    from jaxguide.analysis import falsify, rerun
-
-    from jaxguide.model import theory
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     if args.rerun:
-        m = rerun.rerun_saved(args.rerun, out)
+        m = rerun.rerun_saved(args.rerun, args.out)
         print(json.dumps({k: m[k] for k in ("margin_min", "violated", "t_violation", "nonfinite")}))
         return 0
-    if args.points < 1 or args.starts < 1 or args.iters < 1:
-        raise InputError("--points, --starts, --iters: allowed: >= 1")
-    params, config = _base(args)
+    amax, names = _check(args)
+    params, config = falsify_run.base_engagement(args.study, args.scenario, args.plant, amax,
+                                                 args.points, args.tf, args.dt, args.phi,
+                                                 args.K2, args.b)
     if args.tune_gains:
-        return _tune(args, params, config, out)
-    ratio = falsify.grad_cost_ratio(params, config, args.starts, args.temperature)
-    gc = ratio if args.grad_cost == "measured" else float(args.grad_cost)
-    table, res = falsify.compare(params, config, args.starts, args.iters, args.lr,
-                                 args.temperature, gc, args.seed, init=args.init)
-    table["grad_cost_used"] = gc
-    table["grad_cost_measured"] = round(ratio, 2)
-    table.to_csv(out / "comparison.csv", index=False)
-    setting = dict(init=args.init, scenario=args.scenario if not args.study else args.study, plant=args.plant,
-                   amax=args.amax, K2=float(params.gains.K2), b=float(params.bounds.b),
-                   phi=float(params.gains.phi), points=args.points, tf=args.tf, dt=args.dt,
-                   k2_condition_met_printed=bool(theory.k2_condition_met(params)))
-    lines = ["# Worst-case maneuver search", "",
-             "Setting: " + ", ".join(f"{k}={v}" for k, v in setting.items()), "",
-             f"One gradient evaluation counted as {gc:.2f} simulations "
-             f"(measured wall ratio grad/forward: {ratio:.2f}).", "",
-             table.to_markdown(index=False) if _has_tabulate() else table.to_string(index=False)]
-    hist_rows, worst_rows = [], []
-    for r in res:
-        for i, h in enumerate(r.history):
-            hist_rows.append(dict(method=r.method, step=i, best_margin_min=h))
-        worst_rows.append(dict(method=r.method, margin_min=r.best_margin,
-                               unit_profile=json.dumps(np.asarray(r.best_unit).round(4).tolist())))
-        rerun.save_engagement(out / f"worst_{r.method}.npz",
-                                falsify.with_profile(params, np.asarray(r.best_unit)), config,
-                                dict(method=r.method, margin_min=r.best_margin, **setting))
-    pd.DataFrame(hist_rows).to_csv(out / "history.csv", index=False)
-    pd.DataFrame(worst_rows).to_csv(out / "worst.csv", index=False)
-    best = min(res, key=lambda r: r.best_margin)
-    m = rerun.rerun_saved(out / f"worst_{best.method}.npz", out / "worst")
-    lines += ["", f"Overall worst: {best.method}, margin_min = {best.best_margin:.4g} m "
-              f"(re-simulated: {m['margin_min']:.4g} m, violated={m['violated']}, "
-              f"nonfinite={m['nonfinite']}); files in worst/."]
-    if args.is_n:
-        rows = [falsify.importance_sampling(params, config, best.best_unit, args.is_n, seed=args.seed),
-                falsify.plain_mc_probability(params, config, args.is_n, seed=args.seed + 1)]
-        pd.DataFrame(rows).to_csv(out / "rare_event.csv", index=False)
-        lines += ["", "## P(margin_min <= 0)", "", pd.DataFrame(rows).to_string(index=False)]
-    (out / "comparison.md").write_text("\n".join(lines) + "\n")
+        hist, gains, path = falsify_run.run_tuning(
+            params, config, args.out, steps=args.tune_steps, lr=args.tune_lr, names=names,
+            batch=args.tune_batch, effort_budget=args.effort_budget,
+            temperature=args.temperature, seed=args.seed)
+        first, last = hist.iloc[0], hist.iloc[-1]
+        print(f"tune-gains: {', '.join(f'{k} {first[k]:.4g} -> {v:.4g}' for k, v in gains.items())}; "
+              f"soft margin {first['soft_margin']:.4g} -> {last['soft_margin']:.4g} m, effort "
+              f"{first['effort']:.4g} -> {last['effort']:.4g}, margin_min {first['margin_min']:.4g} -> "
+              f"{last['margin_min']:.4g} m; {path}")
+        return 0
+    label = dict(init=args.init, scenario=args.study or args.scenario, plant=args.plant,
+                 amax=args.amax, points=args.points, tf=args.tf, dt=args.dt)
+    lines = falsify_run.run_search(params, config, args.out, label, args.starts, args.iters,
+                                   args.lr, args.temperature, args.grad_cost, args.seed,
+                                   init=args.init, is_n=args.is_n)
     print("\n".join(lines))
     return 0
-
-
-def _tune(args, params, config, out) -> int:
-    import numpy as np
-
-    from jaxguide.analysis import falsify, rerun
-
-    if args.tune_steps < 0 or args.tune_batch < 1:
-        raise InputError("--tune-steps: allowed: >= 0; --tune-batch: allowed: >= 1")
-    names = tuple(n.strip() for n in args.tune_names.split(",") if n.strip())
-    bad = [n for n in names if n not in falsify.TUNE_NAMES]
-    if bad or not names:
-        raise InputError(f"--tune-names: {args.tune_names!r}; allowed: a comma-separated subset "
-                         f"of {','.join(falsify.TUNE_NAMES)}")
-    if args.effort_budget is not None and not args.effort_budget > 0:
-        raise InputError(f"--effort-budget: {args.effort_budget:g}; allowed: > 0")
-    rng = np.random.default_rng(args.seed)
-    units = np.concatenate([np.zeros((1, args.points, 3)),
-                            rng.choice([-1.0, 1.0], (args.tune_batch - 1, args.points, 3))])
-    hist, gains = falsify.tune_gains(params, config, steps=args.tune_steps, lr=args.tune_lr,
-                                     effort_budget=args.effort_budget, names=names, units=units,
-                                     temperature=args.temperature)
-    hist.to_csv(out / "tuning.csv", index=False)
-    first, last = hist.iloc[0], hist.iloc[-1]
-    print(f"tune-gains: {', '.join(f'{k} {first[k]:.4g} -> {v:.4g}' for k, v in gains.items())}; "
-          f"soft margin {first['soft_margin']:.4g} -> {last['soft_margin']:.4g} m, effort "
-          f"{first['effort']:.4g} -> {last['effort']:.4g}, margin_min {first['margin_min']:.4g} -> "
-          f"{last['margin_min']:.4g} m; {out / 'tuning.csv'}")
-    return 0
-
-
-def _has_tabulate() -> bool:
-    try:
-        import tabulate  # noqa: F401
-        return True
-    except ImportError:
-        return False

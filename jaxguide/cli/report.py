@@ -1,41 +1,34 @@
-"""``jaxguide report RUN_DIR``: statistical safety report of a sweep run.
+"""jaxguide report RUN_DIR: statistical safety report of a sweep run.
 
-Writes ``report.html`` (self-contained: images embedded, opens offline),
-``report.md`` with its PNGs in ``figures/``, and ``summary.json`` into
-``--out`` (default ``RUN_DIR/report``).  See :mod:`jaxguide.analysis.report`.
+Writes report.html (self-contained: images embedded, opens offline),
+report.md with its PNGs in figures/, and summary.json into --out (default
+RUN_DIR/report).  See jaxguide.analysis.report.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
-from jaxguide.sim.validation import InputError
-
-
-def _positive_int(flag: str, v: int, allow_zero: bool = True) -> int:
-    if v < 0 or (v == 0 and not allow_zero):
-        raise InputError(f"{flag}: {v} is out of range; allowed: {'>= 0' if allow_zero else '>= 1'}")
-    return int(v)
+from jaxguide.cli import args as checks
 
 
 def cmd_report(args) -> int:
-    from pathlib import Path
-
-    from jaxguide.analysis import report
-
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
-        raise InputError(f"RUN_DIR: {str(run_dir)!r} is not a directory; allowed: a directory "
-                         "written by 'jaxguide sweep'")
-    worst = _positive_int("--worst", args.worst)
-    holdout = _positive_int("--holdout", args.holdout)
-    conv = _positive_int("--conv-samples", args.conv_samples)
+        raise checks.input_error(f"RUN_DIR: {str(run_dir)!r} is not a directory; allowed: a "
+                                 "directory written by 'jaxguide sweep'")
+    worst = checks.check_min("--worst", args.worst, 0)
+    holdout = checks.check_min("--holdout", args.holdout, 0)
+    conv = checks.check_min("--conv-samples", args.conv_samples, 0)
     if not (0.0 < args.confidence < 1.0):
-        raise InputError(f"--confidence: {args.confidence:g} is out of range; allowed: 0 < c < 1")
+        raise checks.out_of_range("--confidence", f"{args.confidence:g}", "0 < c < 1")
     if not (0.0 < args.target_p < 1.0) or math.isnan(args.target_p):
-        raise InputError(f"--target-p: {args.target_p:g} is out of range; allowed: 0 < p < 1")
+        raise checks.out_of_range("--target-p", f"{args.target_p:g}", "0 < p < 1")
     if not (args.conv_tol > 0):
-        raise InputError(f"--conv-tol: {args.conv_tol:g} is out of range; allowed: > 0")
+        raise checks.out_of_range("--conv-tol", f"{args.conv_tol:g}", "> 0")
+    from jaxguide.analysis import report  # lazy: keeps --help and argument errors fast
+
     summary = report.build_report(run_dir, args.out, worst=worst, holdout=holdout,
                                   confidence=args.confidence, target_p=args.target_p,
                                   conv_samples=conv, conv_tol=args.conv_tol,

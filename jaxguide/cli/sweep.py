@@ -1,4 +1,4 @@
-"""``jaxguide sweep`` and ``jaxguide rerun``: Monte Carlo studies from the command line.
+"""jaxguide sweep: a Monte Carlo study from the command line.
 
 sweep STUDY.toml --out DIR [--chunk N] [--resume] [--samples N] [--devices N] [--x64]
       [--scheduler tcp://HOST:PORT]
@@ -11,11 +11,6 @@ sweep STUDY.toml --out DIR [--chunk N] [--resume] [--samples N] [--devices N] [-
     device (``--devices N``: the first N; on a CPU, one host device per core
     by default); ``--scheduler`` spreads them over a Dask distributed cluster
     instead (one task per missing chunk, same files, same resume).
-
-rerun DIR --id N --out DIR2
-    Re-simulate one engagement with its full trajectory: DIR2/trajectory.parquet,
-    metrics.json (with the comparison against the stored row) and the three
-    figures.  Exits 1 if the metrics differ beyond the documented tolerance.
 """
 
 from __future__ import annotations
@@ -25,7 +20,7 @@ import os
 import sys
 import time
 
-from jaxguide.sim.validation import InputError
+from jaxguide.cli import args as checks
 
 
 def _configure_devices(n: int | None) -> None:
@@ -33,11 +28,9 @@ def _configure_devices(n: int | None) -> None:
 
     Must run before JAX starts its backend; silently a no-op afterwards.
     """
-    import jax
+    import jax  # lazy: keeps --help fast
 
-    n = int(n or os.cpu_count() or 1)
-    if n < 1:
-        raise InputError(f"--devices: {n} is out of range; allowed: >= 1")
+    n = checks.check_min("--devices", int(n or os.cpu_count() or 1))
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except Exception:
@@ -74,55 +67,31 @@ class _ProgressLine:
 
 
 def cmd_sweep(args) -> int:
-    _configure_devices(args.devices)
-    from jaxguide.study import studies
-    from jaxguide.study import sweep
+    for flag in ("chunk", "samples", "devices"):
+        if getattr(args, flag) is not None:
+            checks.check_min(f"--{flag}", getattr(args, flag))
+    _configure_devices(args.devices)   # before the library starts JAX's backend
+    from jaxguide.study import runner  # lazy: keeps --help fast (imports JAX)
+    from jaxguide.study.parse import load_study  # lazy: keeps --help fast
+    from jaxguide.study.table import expand  # lazy: keeps --help fast
 
-    st = studies.load_study(args.study, samples=args.samples)
-    plan = studies.expand(st)
+    st = load_study(args.study, samples=args.samples)
+    plan = expand(st)
     print(f"sweep: {st.name}: {st.n_cells} cells x {st.samples} samples = {len(plan.table)} "
           f"engagements, {plan.config.n_steps} steps of {plan.config.dt:g} s", file=sys.stderr)
     t0 = time.perf_counter()
-    df = sweep.run_plan(plan, out=args.out, chunk=args.chunk, resume=args.resume,
+    df = runner.run_plan(plan, out=args.out, chunk=args.chunk, resume=args.resume,
                         progress=_ProgressLine(), devices=args.devices,
                         scheduler=getattr(args, "scheduler", None))
     wall = time.perf_counter() - t0
     run = df.attrs.get("run", {})
-    print(sweep.format_summary(sweep.summarize(df)))
+    print(runner.format_summary(runner.summarize(df)))
     rate = run.get("engagement_steps_per_s")
     print(f"wall time:          {wall:.1f} s"
           + (f" ({run['engagements_per_s']:.1f} eng/s, {rate:.3g} engagement-steps/s, "
              f"{run['chunks_computed']} chunks computed)" if rate else " (nothing to compute)"))
     print(f"results:            {os.path.join(args.out, 'results.parquet')}")
     return 0
-
-
-def cmd_rerun(args) -> int:
-    from jaxguide.analysis import rerun
-
-    doc = rerun.rerun_sweep_engagement(args.run_dir, args.id, args.out, figures=not args.no_figures)
-    cmp = doc["comparison"]
-    print(f"rerun: engagement {args.id} ({doc['status']}) -> {args.out}")
-    if cmp["equal"] == "bitwise":
-        print("metrics: bitwise equal to the stored row")
-    else:
-        worst = {k: v for k, v in cmp["metrics"].items() if not v["bitwise"]}
-        print(f"metrics: {cmp['equal']} (rtol {cmp['rtol']:g}, atol {cmp['atol']:g}); differing: "
-              + ", ".join(f"{k} (|d| = {v.get('abs_diff', '?')}, {v.get('ulp_diff')} ulp)"
-                          for k, v in worst.items()))
-    return 1 if cmp["equal"] == "mismatch" else 0
-
-
-def _positive_int(flag):
-    def conv(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise InputError(f"{flag}: {s!r} is not an integer") from None
-        if v < 1:
-            raise InputError(f"{flag}: {v} is out of range; allowed: >= 1")
-        return v
-    return conv
 
 
 def register(subparsers) -> None:
@@ -141,22 +110,4 @@ def register(subparsers) -> None:
                    help="run the chunks on this Dask distributed scheduler's workers "
                         "(pip install 'jaxguide[dask]')")
     p.add_argument("--x64", action="store_true", help="float64 (set before JAX starts)")
-    p.set_defaults(func=_checked(cmd_sweep))
-
-    r = subparsers.add_parser("rerun", help="re-simulate one engagement of a sweep with its trajectory")
-    r.add_argument("run_dir", help="a run directory written by 'jaxguide sweep'")
-    r.add_argument("--id", type=int, required=True, help="engagement id")
-    r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--no-figures", action="store_true", help="skip the PNGs")
-    r.add_argument("--x64", action="store_true", help="float64 (must match the sweep)")
-    r.set_defaults(func=_checked(cmd_rerun))
-
-
-def _checked(fn):
-    def run(args):
-        for flag in ("chunk", "samples", "devices"):
-            v = getattr(args, flag, None)
-            if v is not None and v < 1:
-                raise InputError(f"--{flag}: {v} is out of range; allowed: >= 1")
-        return fn(args)
-    return run
+    p.set_defaults(func=cmd_sweep)

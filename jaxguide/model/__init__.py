@@ -1,1 +1,1 @@
-"""The pure JAX model: parameters, frames, the paper's kinematics and guidance law, targets, disturbances, the inertial engagement model, streaming metrics, theory, scenarios."""
+"""The pure JAX model: parameters, frames, the paper's kinematics and guidance law, targets, disturbance presets, the user-facing plant choice, the inertial engagement model, streaming metrics, theory, scenarios."""

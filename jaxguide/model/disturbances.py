@@ -1,30 +1,35 @@
-"""Pursuer plants: what the pursuer achieves for a guidance command.
+"""Disturbance presets: what the pursuer achieves for a guidance command.
 
-* ``kinematic`` (P-Kinematic): the point-mass kinematics of eq. (2) — the
-  achieved body-frame accelerations equal the command.
-* ``uncertain`` (P-Uncertain): the same plus the paper's ``1·sin(t)``
-  disturbance.  Where it enters (ERRATA.md, "Reading choices"): added to each
-  of the pursuer's *achieved* body-frame accelerations a^r, a^γ, a^χ, after
-  the guidance computed its command, so the law never sees it; it reaches the
+The paper's two plants are one plant model (the point-mass kinematics of
+eq. (2), ``SimConfig.plant = "kinematic"``) with two disturbance presets,
+:data:`DISTURBANCE_PRESETS`:
+
+* ``kinematic`` (P-Kinematic): no disturbance — the achieved body-frame
+  accelerations equal the command.
+* ``uncertain`` (P-Uncertain): the paper's ``1·sin(t)`` disturbance.  Where
+  it enters (docs/errata.md, "Reading choices"): added to each of the
+  pursuer's *achieved* body-frame accelerations a^r, a^γ, a^χ, after the
+  guidance computed its command, so the law never sees it; it reaches the
   range dynamics through Δ' = −d^r cγ_P cχ_P + d^γ sγ_P cχ_P + d^χ sχ_P,
   |Δ'| ≤ ||d||.
-Both are :class:`~jaxguide.model.params.DisturbanceSpec` values (``uncertain`` is
-:func:`uncertain_disturbance`), so a sweep over disturbance amplitude never
-recompiles.
+Both are :class:`~jaxguide.model.params.DisturbanceSpec` values
+(:func:`disturbance_preset`), so a sweep over disturbance amplitude never
+recompiles.  The user-facing ``plant`` value (one of the presets or a plant
+model) is resolved by :func:`jaxguide.model.plants.resolve_plant`.
 
-Higher-fidelity plants (``SimConfig.plant = "lagged" | "quadrotor"``: autopilot
-lag, a PX4-style quadrotor with thrust/tilt limits, drag and wind), sensor
-noise, alpha-beta rate estimation and measurement delay live in
-:mod:`jaxguide.sim.hifi`, with their table of default physical parameters.
+Higher-fidelity plant models (``SimConfig.plant = "lagged" | "quadrotor"``:
+autopilot lag, a PX4-style quadrotor with thrust/tilt limits, drag and wind)
+live in :mod:`jaxguide.sim.hifi`, with their table of default physical
+parameters; sensor noise, alpha-beta rate estimation and measurement delay in
+:mod:`jaxguide.sim.sensors`.
 """
 
 from __future__ import annotations
 
-
 from jaxguide.model import fastmath
 from jaxguide.model.params import DisturbanceSpec
 
-PLANTS = ("kinematic", "uncertain")
+DISTURBANCE_PRESETS = ("kinematic", "uncertain")
 
 
 def uncertain_disturbance() -> DisturbanceSpec:
@@ -32,13 +37,15 @@ def uncertain_disturbance() -> DisturbanceSpec:
     return DisturbanceSpec.make(amp=1.0, omega=1.0, phase=0.0)
 
 
-def disturbance_for(plant: str) -> DisturbanceSpec:
-    """The disturbance a named paper plant implies."""
-    if plant == "kinematic":
+def disturbance_preset(name: str) -> DisturbanceSpec:
+    """The disturbance of a named preset (:data:`DISTURBANCE_PRESETS`)."""
+    if name == "kinematic":
         return DisturbanceSpec.make()
-    if plant == "uncertain":
+    if name == "uncertain":
         return uncertain_disturbance()
-    raise ValueError(f"plant: unknown plant {plant!r}; allowed: {', '.join(PLANTS)}")
+    raise ValueError(f"plant: unknown disturbance preset {name!r}; "
+                     f"allowed: {', '.join(DISTURBANCE_PRESETS)}")
+
 
 
 def disturbance(t, spec: DisturbanceSpec, unit_draw):

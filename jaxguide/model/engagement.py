@@ -17,11 +17,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from jaxguide.model import frames
-
-from jaxguide.model import disturbances as plants
-
-from jaxguide.model import targets
+from jaxguide.model import disturbances, frames, targets
 from jaxguide.model.frames import dot, norm
 from jaxguide.model.guidance import GuidanceInputs
 from jaxguide.model.params import EngagementParams
@@ -110,7 +106,7 @@ def step_actuations(t_mid, s: EngagementState, g: Geometry, command_body,
     step's midpoint ``t_mid`` (second-order accurate for a smooth d(t)).
     Target: its body-frame maneuver (piecewise constant on the step grid).
     """
-    a_body_P = plants.achieved_acceleration(t_mid, command_body, params.disturbance, dist_draw)
+    a_body_P = disturbances.achieved_acceleration(t_mid, command_body, params.disturbance, dist_draw)
     _, X_T = frames.unit_velocity(s.v_T, g.frame)
     d_T = frames.direction_in_los(X_T, g.frame)
     a_body_T = targets.body_acceleration(params.target, target_draw)

@@ -1,4 +1,4 @@
-"""Frames of the engagement (Section II-A; ERRATA.md, "Frames").
+"""Frames of the engagement (Section II-A; docs/errata.md, "Frames").
 
 LOS frame from inertial (P → T):
     X_L = [cθ cψ, cθ sψ, sθ],  Y_L = [−sψ, cψ, 0],  Z_L = [−sθ cψ, −sθ sψ, cθ].

@@ -5,7 +5,7 @@ All functions are pure and elementwise; they take only relative quantities
 
 * ``law="corrected"`` (default) uses the barrier term
   ``[q/(b²−ε²) + (1−q)/(a²−ε²)] ε``, the one the proof of Theorem 2 cancels
-  (ERRATA.md item 1); ``law="as_printed"`` uses eq. (ctrl) as printed,
+  (docs/errata.md item 1); ``law="as_printed"`` uses eq. (ctrl) as printed,
   ``[q/(a²−ε²) + (1−q)/(b²−ε²)] ε``, which has a pole at ε = +a inside the safe
   set when a < b.
 * ``Gains.phi == 0`` is the exact ``sign(z)``; ``phi > 0`` the boundary layer
@@ -92,7 +92,7 @@ def barrier_term(eps, bounds: Bounds, law: LawVariant = "corrected"):
     """B(ε) ε, the last term of eq. (ctrl).
 
     corrected:  [q/(b²−ε²) + (1−q)/(a²−ε²)] ε — ∂V₁/∂ε for
-    V₁ = ½[q log(b²/(b²−ε²)) + (1−q) log(a²/(a²−ε²))] (ERRATA items 1, 6).
+    V₁ = ½[q log(b²/(b²−ε²)) + (1−q) log(a²/(a²−ε²))] (docs/errata.md items 1, 6).
     as_printed: [q/(a²−ε²) + (1−q)/(b²−ε²)] ε.
     """
     a2, b2, e2 = bounds.a**2, bounds.b**2, eps * eps
@@ -134,7 +134,7 @@ def allocate(U, sgcx, sx, gains: Gains, D_min):
     the minimum-J solution of U = sγcχ a^γ + sχ a^χ.
 
     Guard: D vanishes when the pursuer flies along the LOS (γ_P = 0 and
-    χ_P ∈ {0, π}; ERRATA item 7) and the constraint then has no bounded
+    χ_P ∈ {0, π}; docs/errata.md item 7) and the constraint then has no bounded
     solution.  D is floored at ``D_min``: exact for D ≥ D_min; below it the
     commands stay bounded by |U| max(w)/√D_min and fall to zero with √D, so
     the achieved U is U·D/D_min — a documented loss of authority, not a NaN.

@@ -45,7 +45,7 @@ def heading_rates(V, gamma, chi, acc_body, theta, theta_dot, psi_dot):
     """Eq. (2) for one vehicle: (V̇, γ̇, χ̇) from body accelerations (a^r, a^γ, a^χ).
 
     Eq. (chi_Pdot) is printed with V_P in the first term; for vehicle i it is
-    V_i (ERRATA.md item 4), which this function uses.
+    V_i (docs/errata.md item 4), which this function uses.
     """
     a_r, a_g, a_c = acc_body[0], acc_body[1], acc_body[2]
     st, ct = jnp.sin(theta), jnp.cos(theta)
@@ -71,11 +71,11 @@ def centripetal_term(s: RelKinState):
 
 
 def range_accel(s: RelKinState, acc_P, acc_T):
-    """r̈ of eq. (eff_Sta2) with the corrected sign of the a_P^r term (ERRATA item 2).
+    """r̈ of eq. (eff_Sta2) with the corrected sign of the a_P^r term (docs/errata.md item 2).
 
     r̈ = rθ̇² + r cos²θ ψ̇² − a_P^r cγ_P cχ_P + U + Δ, with
     U = sγ_P cχ_P a_P^γ + sχ_P a_P^χ and
-    Δ = a_T^r cγ_T cχ_T − sγ_T cχ_T a_T^γ − sχ_T a_T^χ (ERRATA item 3).
+    Δ = a_T^r cγ_T cχ_T − sγ_T cχ_T a_T^γ − sχ_T a_T^χ (docs/errata.md item 3).
     """
     U = effective_input(s.gamma_P, s.chi_P, acc_P)
     delta = target_term(s.gamma_T, s.chi_T, acc_T)
@@ -88,7 +88,7 @@ def effective_input(gamma_P, chi_P, acc_P):
 
 
 def target_term(gamma_T, chi_T, acc_T):
-    """Δ = a_T · X_L in the target's body components (ERRATA item 3)."""
+    """Δ = a_T · X_L in the target's body components (docs/errata.md item 3)."""
     return (acc_T[0] * jnp.cos(gamma_T) * jnp.cos(chi_T)
             - jnp.sin(gamma_T) * jnp.cos(chi_T) * acc_T[1] - jnp.sin(chi_T) * acc_T[2])
 

@@ -41,7 +41,7 @@ class Gains:
         K1: gain of the stabilizing function alpha, eq. (stab_fcn), m⁻² s⁻¹.
         K2: sliding gain of the range law, eq. (ctrl), m/s².
         K_v: speed-law gain, eq. (rad_ctrl), s⁻¹. The paper gives none; the
-            default 1 s⁻¹ (ERRATA.md, "Reading choices") gives a 1 s speed time
+            default 1 s⁻¹ (docs/errata.md, "Reading choices") gives a 1 s speed time
             constant, slower than the range loop's reaching dynamics.
         w1, w2: pitch / yaw weights of the allocation cost J (Theorem 3).
         phi: boundary-layer width of the switching term in m/s; 0 selects the
@@ -108,7 +108,7 @@ class InitialCondition:
     """Initial engagement in the paper's relative variables.
 
     The pursuer starts at ``p_P0``; the target at ``p_P0 + r0 X_L(theta0, psi0)``.
-    ``gamma_P0, chi_P0`` are measured from the initial LOS frame (ERRATA.md,
+    ``gamma_P0, chi_P0`` are measured from the initial LOS frame (docs/errata.md,
     "Reading choices").
     """
 
@@ -153,7 +153,7 @@ class TargetSpec:
     body_amax: jax.Array
     body_bias: jax.Array
     body_hold: jax.Array
-    # Optional deterministic maneuver (worst-case search, jaxguide.analysis.falsify): unit
+    # Optional deterministic maneuver (worst-case search, jaxguide.analysis.worst_case): unit
     # draws of shape (K, 3) replacing the random draw when
     # SimConfig.target_profile_points = K > 0 (None: no leaf, the default).
     profile: jax.Array | None = None
@@ -176,7 +176,7 @@ class DisturbanceSpec:
     ``d(t) = amp * sin(omega t + phase) + rand`` per channel ``(r, gamma, chi)``,
     where ``rand`` is uniform in ``[-rand_amp, rand_amp]``, piecewise constant
     over ``rand_hold`` s (needs ``SimConfig.random_inputs``).  P-Uncertain is
-    ``amp = 1, omega = 1`` on all three channels (ERRATA.md, "Reading choices").
+    ``amp = 1, omega = 1`` on all three channels (docs/errata.md, "Reading choices").
     """
 
     amp: jax.Array
@@ -193,7 +193,8 @@ class DisturbanceSpec:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class PlantSpec:
-    """Parameters of the higher-fidelity pursuer plants and sensors (:mod:`jaxguide.sim.hifi`).
+    """Parameters of the higher-fidelity pursuer plants (:mod:`jaxguide.sim.hifi`) and sensors
+    (:mod:`jaxguide.sim.sensors`).
 
     Used only when ``SimConfig.plant`` is ``"lagged"`` / ``"quadrotor"`` or
     ``SimConfig.sensors == "filtered"`` or ``SimConfig.delay_max > 0``; the
@@ -292,7 +293,10 @@ class EngagementParams:
 
 LawVariant = Literal["corrected", "as_printed"]
 Integrator = Literal["rk4", "euler"]
-PlantFamily = Literal["kinematic", "lagged", "quadrotor"]
+# The pursuer plant models SimConfig.plant selects (the user-facing ``plant``
+# values are jaxguide.model.plants.PLANT_CHOICES).
+PLANT_MODELS = ("kinematic", "lagged", "quadrotor")
+PlantModel = Literal["kinematic", "lagged", "quadrotor"]
 SensorModel = Literal["truth", "filtered"]
 
 
@@ -305,16 +309,23 @@ class SimConfig:
         n_steps: number of steps (simulated time ``n_steps * dt``).
         integrator: ``"rk4"`` (default) or ``"euler"``.
         law: ``"corrected"`` (default; barrier term consistent with the proof
-            of Theorem 2, ERRATA.md item 1) or ``"as_printed"`` (eq. (ctrl)).
+            of Theorem 2, docs/errata.md item 1) or ``"as_printed"`` (eq. (ctrl)).
         save_stride: record the trajectory every this many steps; ``None``
             records nothing (metrics only, memory independent of time).
         random_inputs: evaluate the random piecewise-constant target and
             disturbance terms (off: they are skipped at no cost).
         ss_fraction: trailing fraction of the run averaged into ``eps_ss``.
+        plant: the pursuer plant model, one of :data:`PLANT_MODELS`
+            (``"kinematic"``, the default, or the higher-fidelity ``"lagged"``,
+            ``"quadrotor"`` of :mod:`jaxguide.sim.hifi`).
+        sensors: ``"truth"`` (default) or ``"filtered"`` (noisy measurements
+            and an alpha-beta filter, :mod:`jaxguide.sim.sensors`).
+        delay_max: length of the measurement-delay buffer, guidance periods
+            (0 = no delay; ``PlantSpec.delay`` picks the delay up to it).
         target_profile_points: K > 0 replaces the target's random draw by
             ``TargetSpec.profile[seg]`` (K equal segments of the run,
             ``seg = floor(K t / tf)``), a deterministic maneuver the
-            worst-case search differentiates (:mod:`jaxguide.analysis.falsify`).
+            worst-case search differentiates (:mod:`jaxguide.analysis.worst_case`).
     """
 
     dt: float = 0.01
@@ -324,7 +335,7 @@ class SimConfig:
     save_stride: int | None = None
     random_inputs: bool = False
     ss_fraction: float = field(default=0.2)
-    plant: PlantFamily = "kinematic"
+    plant: PlantModel = "kinematic"
     sensors: SensorModel = "truth"
     delay_max: int = 0
     target_profile_points: int = 0

@@ -1,8 +1,8 @@
 """The paper's Section IV scenarios: ST, CVT, MT on P-Kinematic / P-Uncertain.
 
-Read as in ERRATA.md ("Reading choices"): pursuer at [0, 0, 15] m, target at
+Read as in docs/errata.md ("Reading choices"): pursuer at [0, 0, 15] m, target at
 [12, 12, 15] m (so r(0) = √288 = 16.97 m, θ = 0, ψ = 45°; the printed 18 m is
-ERRATA item 5), γ_P = χ_P = 10° relative to the initial LOS, V_P(0) = V_d,
+docs/errata.md item 5), γ_P = χ_P = 10° relative to the initial LOS, V_P(0) = V_d,
 a = 5 m, b = 15 m, K1 = 0.008, K2 = 30, w1 = w2 = 0.5, K_v = 1 s⁻¹ (not given
 in the paper), 100 s.
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from jaxguide.model.params import Bounds, EngagementParams, Gains, InitialCondition, TargetSpec
-from jaxguide.model.disturbances import disturbance_for
+from jaxguide.model.plants import resolve_plant
 
 SCENARIOS = ("ST", "CVT", "MT")
 PAPER_TF = 100.0
@@ -47,7 +47,7 @@ def paper_bounds(name: str) -> Bounds:
 
 
 def paper_initial(V_d: float) -> InitialCondition:
-    """The paper's initial geometry (ERRATA item 5 for r(0))."""
+    """The paper's initial geometry (docs/errata.md item 5 for r(0))."""
     rel = T0 - P0
     r0 = float(np.linalg.norm(rel))
     return InitialCondition.make(p_P0=P0, r0=r0, theta0=float(np.arcsin(rel[2] / r0)),
@@ -57,9 +57,14 @@ def paper_initial(V_d: float) -> InitialCondition:
 
 def paper_scenario(name: str, plant: str = "kinematic", gains: Gains | None = None,
                    **kw) -> EngagementParams:
-    """EngagementParams of a paper scenario on the P-Kinematic or P-Uncertain plant."""
+    """EngagementParams of a paper scenario on a plant (P-Kinematic, P-Uncertain, ...).
+
+    ``plant`` is a user-facing value of :data:`jaxguide.model.plants.PLANT_CHOICES`;
+    the parameters take its disturbance (:func:`jaxguide.model.plants.resolve_plant`),
+    the plant model itself is ``SimConfig.plant``.
+    """
     bounds = paper_bounds(name)
     return EngagementParams.make(gains=gains or Gains.make(), bounds=bounds,
                                  init=paper_initial(float(bounds.V_d)),
                                  target=paper_target(name),
-                                 disturbance=disturbance_for(plant), **kw)
+                                 disturbance=resolve_plant(plant)[1], **kw)

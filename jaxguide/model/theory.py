@@ -1,9 +1,9 @@
 """The paper's closed-form claims, as functions to test against.
 
 * K2 sufficient condition of Theorem 2 (printed: K2 > |a_max^r| + |a_max^γ| + |a_max^χ|;
-  with Δ = a_T·X_L (ERRATA item 3) the tighter K2 > sup ||a_T|| suffices).
+  with Δ = a_T·X_L (docs/errata.md item 3) the tighter K2 > sup ||a_T|| suffices).
 * The printed steady-state bound (|Δ| / (max(a, b)² K1 K2))^(1/3) (Section III-B).
-* The fast mode of the sliding dynamics ε̇ = α(ε) (ERRATA.md, "Numerics").
+* The fast mode of the sliding dynamics ε̇ = α(ε) (docs/errata.md, "Numerics").
 
 All take NumPy or JAX arrays and broadcast; the bounds on Δ are computed from
 an engagement's own target and disturbance specs.
@@ -41,7 +41,7 @@ def disturbance_bound(params: EngagementParams):
 
 
 def delta_bound(params: EngagementParams):
-    """Bound on |Δ| (target maneuver plus pursuer disturbance), ERRATA item 3."""
+    """Bound on |Δ| (target maneuver plus pursuer disturbance), docs/errata.md item 3."""
     return target_accel_bound(params) + disturbance_bound(params)
 
 
@@ -117,7 +117,7 @@ def sliding_residual_bound(delta, K2, phi, h):
 def ss_bound_corrected(delta, a, b, K1, K2, phi, h):
     """A corrected steady-state range-error bound, in m (NaN where none is derived).
 
-    Derivation (ERRATA.md, "The steady-state claim").  On the sliding
+    Derivation (docs/errata.md, "The steady-state claim").  On the sliding
     dynamics, ż = −K2 s(z) − B(ε)ε + Δ:
 
     1. |z_ss| ≤ z̄ (:func:`sliding_residual_bound`): φ|Δ|/K2 in a boundary

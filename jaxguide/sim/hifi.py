@@ -1,13 +1,17 @@
-"""Higher-fidelity pursuer plants and sensors: the paper's SITL case without Gazebo.
+"""Higher-fidelity pursuer plants: the paper's SITL case without Gazebo.
 
 Selected statically by ``SimConfig.plant`` (``"lagged"``, ``"quadrotor"``;
-``"kinematic"`` is :mod:`jaxguide.model.disturbances`) and ``SimConfig.sensors`` /
-``SimConfig.delay_max``; their parameters are the pytree leaves of
-:class:`~jaxguide.model.params.PlantSpec` (``EngagementParams.plant_spec``), so they are
-swept without recompiling.  The kinematic plant with truth sensors never
-enters this module (:func:`jaxguide.sim.simulate.make_step` dispatches here only
-otherwise), so its numerics are unchanged.  The plant's internal state rides
-in a fourth element of the scan carry, ``(state, held, acc, ext)``.
+``"kinematic"`` is the point mass of :mod:`jaxguide.model.engagement`, flown by
+:func:`jaxguide.sim.stepkit.fly_kinematic`); the sensor models
+(``SimConfig.sensors`` / ``SimConfig.delay_max``) are :mod:`jaxguide.sim.sensors`.
+Their parameters are the pytree leaves of :class:`~jaxguide.model.params.PlantSpec`
+(``EngagementParams.plant_spec``), so they are swept without recompiling.  The
+kinematic plant with truth sensors never enters this module
+(:func:`jaxguide.sim.simulate.make_step` dispatches here only otherwise), so its
+numerics are unchanged.  The plant's and the estimator's internal state ride
+in a fourth element of the scan carry, ``(state, held, acc, ext)``; the step
+(:func:`make_step`) is built from the pieces of :mod:`jaxguide.sim.stepkit`.
+The P-SITL-like scenario settings are :mod:`jaxguide.sim.sitl`.
 
 Lagged plant
     Commanded → achieved body-frame accelerations (a^r, a^γ, a^χ) through a
@@ -48,21 +52,7 @@ Quadrotor (point mass, thrust + attitude)
     The speed loop tracks V_d through a^r as on every plant.  The
     DisturbanceSpec is not applied to the quadrotor (its disturbance is wind).
 
-Sensors (all plants)
-    ``sensors="filtered"``: at each guidance instant the range and LOS angles
-    are measured with bounded uniform noise (``noise_r``, ``noise_ang``;
-    stream 2 of the engagement key, one draw per guidance sample), turned into
-    a measured relative position z = r_m X_L(θ_m, ψ_m), and an alpha-beta
-    filter on the Cartesian relative position (period T = guidance period)
-        x̂⁻ = x̂ + T v̂,  e = z − x̂⁻,  x̂ = x̂⁻ + α e,  v̂ = v̂ + (β/T) e
-    gives r̂ = |x̂|, ṙ̂ = v̂·X̂_L and the LOS-normal term |v̂ ⊥ X̂_L|²/r̂ the law
-    needs (track initialized at t = 0 with the true relative state, the
-    hand-over).  The own velocity (V_P, and its direction against the
-    estimated LOS) is the navigation solution, taken as exact.
-    ``delay_max > 0``: measurements pass a ring buffer of that static length
-    and the law uses the one ``PlantSpec.delay`` guidance periods old (no
-    prediction).  With ``sensors="truth"`` the delayed measurement is the
-    true relative position and velocity.
+Sensors (all plants): :mod:`jaxguide.sim.sensors`.
 
 Default physical parameters (``PlantSpec.make``), a typical 1.5 kg
 quadrotor of the F450/X500 class flown by PX4:
@@ -79,7 +69,8 @@ drag               0.25 kg/s        linear drag ≈ 0.17 s⁻¹ ·m, order of pu
 tau (lagged)       0.1 s            autopilot acceleration time constant (order of
                                     the attitude loop's 1/ζωn ≈ 0.06 s plus thrust lag)
 noise_r/noise_ang  0 (off)          set per study, e.g. 0.1 m / 0.5° (UWB / vision)
-ab_alpha, ab_beta  0.5, 0.2         alpha-beta tracker, β ≈ α²/(2−α) (Kalata)
+ab_alpha, ab_beta  0.5, 0.2         alpha-beta tracker, β ≈ α²/(2−α) (Kalata;
+                                    :mod:`jaxguide.sim.sensors`)
 =================  ===============  ==============================================
 """
 
@@ -89,23 +80,13 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from jaxguide.model import engagement
-
-from jaxguide.model import frames
-
-from jaxguide.model import disturbances as plants
-from jaxguide.model.engagement import EngagementState, geometry, step_actuations
+from jaxguide.model import disturbances, engagement
+from jaxguide.model.engagement import geometry, step_actuations
 from jaxguide.model.frames import norm
-from jaxguide.model.params import EngagementParams, PlantSpec, SimConfig
-
-HIFI_PLANTS = ("lagged", "quadrotor")
-
-
-def needs_hifi(config: SimConfig) -> bool:
-    """Whether a configuration needs this module's step (else the kinematic fast path)."""
-    return (getattr(config, "plant", "kinematic") != "kinematic"
-            or getattr(config, "sensors", "truth") != "truth"
-            or int(getattr(config, "delay_max", 0)) > 0)
+from jaxguide.model.params import PLANT_MODELS, EngagementParams, PlantSpec, SimConfig
+from jaxguide.sim import sensors
+from jaxguide.sim.draws import segment_index, stream_key, uniform_draw
+from jaxguide.sim.stepkit import INTEGRATORS, close_step, fly_kinematic, hold_command, initial_carry, input_draws
 
 
 # --------------------------------------------------------------------------- lag
@@ -200,161 +181,107 @@ def att_deriv(att: Att, phi_d, theta_d, spec: PlantSpec):
     return Att(att.p, att.q, wn2 * (phi_d - att.phi) - c * att.p, wn2 * (theta_d - att.theta) - c * att.q)
 
 
-# --------------------------------------------------------------------------- sensors
-
-def measure(p_rel, spec: PlantSpec, u):
-    """Noisy relative position from range and LOS angles (u: uniform draw in (−1, 1)³)."""
-    r = norm(p_rel)
-    theta = jnp.arcsin(jnp.clip(p_rel[2] / jnp.where(r > 0, r, 1.0), -1.0, 1.0))
-    psi = jnp.arctan2(p_rel[1], p_rel[0])
-    r_m = r + spec.noise_r * u[0]
-    return r_m * frames.los_direction(theta + spec.noise_ang * u[1], psi + spec.noise_ang * u[2])
-
-
-def alpha_beta(x, v, z, T, spec: PlantSpec):
-    """One alpha-beta filter update with period T (per element)."""
-    xp = x + T * v
-    e = z - xp
-    return xp + spec.ab_alpha * e, v + (spec.ab_beta / T) * e
-
-
-def inputs_from(p_rel, v_rel, v_P):
-    """Geometry (LOS frame, own direction, law inputs) from a relative position/velocity."""
-    zero = jnp.zeros_like(p_rel)
-    return geometry(EngagementState(zero, v_P, p_rel, v_P + v_rel))
-
-
 # --------------------------------------------------------------------------- the step
 
-def make_step(k0, k1, params: EngagementParams, config: SimConfig):
-    """Scan carry ``(state, held, acc, ext)`` and step for the non-kinematic configurations."""
-    from jaxguide.sim.simulate import (INTEGRATORS, close_step, hold_command, initial_carry, input_draws,
-                            segment_index, stream_key, uniform_draw)
-
-    dt = config.dt
-    step_fn = INTEGRATORS[config.integrator]
-    bounds, spec = params.bounds, params.plant_spec
-    fdt = jnp.result_type(float)
-    zeros3 = jnp.zeros((3,) + jnp.shape(bounds.r_d), fdt)
-    plant, filtered, L = config.plant, config.sensors == "filtered", int(config.delay_max)
-    if plant not in ("kinematic",) + HIFI_PLANTS:
-        raise ValueError(f"plant: unknown {plant!r}; allowed: kinematic, lagged, quadrotor")
-    period = params.guidance_period_steps
-    T_g = period.astype(fdt) * dt
-
-    s0, cmd0, acc0 = initial_carry(params, config)
-    skey_N, skey_W = stream_key(k0, k1, 2), stream_key(k0, k1, 3)
-
-    p_rel0, v_rel0 = s0.p_T - s0.p_P, s0.v_T - s0.v_P
+def plant_carry(params: EngagementParams, config: SimConfig) -> dict:
+    """Initial plant state in ``ext``: lag states ``a1``, ``a2`` (lagged), attitude ``att`` (quadrotor)."""
     ext0 = {}
-    if plant == "lagged":
-        ext0["a1"] = ext0["a2"] = jnp.zeros_like(zeros3)
-    if plant == "quadrotor":
-        z = jnp.zeros_like(bounds.r_d)
+    if config.plant == "lagged":
+        ext0["a1"] = ext0["a2"] = jnp.zeros((3,) + jnp.shape(params.bounds.r_d), jnp.result_type(float))
+    if config.plant == "quadrotor":
+        z = jnp.zeros_like(params.bounds.r_d)
         ext0["att"] = Att(z, z, z, z)
-    if filtered or L:
-        ext0["x"], ext0["v"] = p_rel0, v_rel0      # estimate (or delayed truth) in use
-    if L:
-        ext0["buf"] = jnp.broadcast_to(jnp.concatenate([p_rel0, v_rel0])[None],
-                                       (L + 1,) + (6,) + jnp.shape(bounds.r_d))
-    use_est = filtered or L > 0
+    return ext0
 
-    def step(carry, k):
-        s, held, acc, ext = carry
+
+def make_quadrotor_flight(k0, k1, params: EngagementParams, config: SimConfig):
+    """``fly(k, t, s, att, body_cmd, g_law, act_P, act_T) -> (s_next, att_next)``: the
+    quadrotor over one step (module docstring: command chain 1–4, attitude loop, wind).
+
+    The pursuer's translational dynamics replace the point mass's; the target
+    is flown under its held actuation ``act_T`` as on every plant.
+    """
+    dt, spec = config.dt, params.plant_spec
+    step_fn = INTEGRATORS[config.integrator]
+    skey_W = stream_key(k0, k1, 3)
+
+    def fly(k, t, s, att: Att, body_cmd, g_law, act_P, act_T):
+        a_cmd = engagement.actuate(engagement.hold_body(body_cmd, g_law.dir_P, g_law.frame), s.v_P)
+        T, n_d, _ = thrust_setpoint(a_cmd, s.v_P, spec)
+        phi_d, theta_d = attitude_from_direction(n_d)
+        ideal = ~jnp.isfinite(spec.att_wn)
+        att = Att(jnp.where(ideal, phi_d, att.phi), jnp.where(ideal, theta_d, att.theta),
+                  jnp.where(ideal, 0.0, att.p), jnp.where(ideal, 0.0, att.q))
+        u_W = uniform_draw(skey_W, segment_index(k, dt, spec.gust_hold))
+
+        def f(tt, ss):
+            es, at = ss
+            d = engagement.derivatives(tt, es, act_P, act_T, params)
+            a_P = quad_accel(tt, es.v_P, at, T, spec, u_W)
+            da = att_deriv(at, phi_d, theta_d, spec)
+            da = Att(*(jnp.where(ideal, 0.0, x) for x in da))
+            return d._replace(v_P=a_P), da
+
+        return step_fn(f, t, (s, att), dt)
+
+    return fly
+
+
+def make_flight(k0, k1, params: EngagementParams, config: SimConfig):
+    """``fly(k, t, s, g, g_law, held, ext, u_T, u_D) -> (s_next, ext)``: the plant over one step.
+
+    The held command passes the lag (lagged plant); the actuations are held at
+    the step's midpoint as on the kinematic plant, the pursuer's in the frame it
+    believes in when the law sees an estimate; then the quadrotor's dynamics or
+    the kinematic plant's (:func:`jaxguide.sim.stepkit.fly_kinematic`) fly them.
+    """
+    dt, spec, plant = config.dt, params.plant_spec, config.plant
+    use_est = sensors.uses_estimate(config)
+    quad = make_quadrotor_flight(k0, k1, params, config) if plant == "quadrotor" else None
+
+    def fly(k, t, s, g, g_law, held, ext: dict, u_T, u_D):
         ext = dict(ext)
-        t = k * dt
-        g = geometry(s)
-        update = (k % period) == 0
-        if use_est:
-            sample = k // period
-            p_rel, v_rel = s.p_T - s.p_P, s.v_T - s.v_P
-            zmeas = measure(p_rel, spec, uniform_draw(skey_N, sample)) if filtered else p_rel
-            meas = jnp.concatenate([zmeas, v_rel])
-            if L:
-                idx = jnp.arange(L + 1).reshape((L + 1,) + (1,) * (meas.ndim))
-                slot = sample % (L + 1)
-                buf = jnp.where(update & (idx == slot), meas[None], ext["buf"])
-                read = (sample - jnp.minimum(spec.delay, L)) % (L + 1)
-                meas_d = jnp.sum(jnp.where(idx == read, buf, 0.0), axis=0)
-                ext["buf"] = buf
-            else:
-                meas_d = meas
-            if filtered:
-                x_new, v_new = alpha_beta(ext["x"], ext["v"], meas_d[:3], T_g, spec)
-                x_new = jnp.where(k == 0, ext["x"], x_new)
-                v_new = jnp.where(k == 0, ext["v"], v_new)
-            else:
-                x_new, v_new = meas_d[:3], meas_d[3:]
-            ext["x"] = jnp.where(update, x_new, ext["x"])
-            ext["v"] = jnp.where(update, v_new, ext["v"])
-            g_law = inputs_from(ext["x"], ext["v"], s.v_P)
-        else:
-            g_law = g
-        held = hold_command(k, g, held, params, config, inputs=g_law.inputs)
-        u_T, u_D = input_draws(k, k0, k1, params, config)
         cmd_body = held.body
         if plant == "lagged":
             ext["a1"], ext["a2"], cmd_body = lag_achieved(ext, cmd_body, spec, dt)
         t_mid = t + 0.5 * dt
         act_P, act_T = step_actuations(t_mid, s, g, cmd_body, params, u_T, u_D)
         if use_est:   # the command is expressed in the frame the pursuer believes in
-            a_body_P = plants.achieved_acceleration(t_mid, cmd_body, params.disturbance, u_D)
+            a_body_P = disturbances.achieved_acceleration(t_mid, cmd_body, params.disturbance, u_D)
             act_P = engagement.hold_body(a_body_P, g_law.dir_P, g_law.frame)
+        if quad is None:
+            return fly_kinematic(t, s, act_P, act_T, params, config), ext
+        s_next, ext["att"] = quad(k, t, s, ext["att"], held.body, g_law, act_P, act_T)
+        return s_next, ext
 
-        if plant == "quadrotor":
-            a_cmd = engagement.actuate(engagement.hold_body(held.body, g_law.dir_P, g_law.frame), s.v_P)
-            T, n_d, _ = thrust_setpoint(a_cmd, s.v_P, spec)
-            phi_d, theta_d = attitude_from_direction(n_d)
-            ideal = ~jnp.isfinite(spec.att_wn)
-            att = ext["att"]
-            att = Att(jnp.where(ideal, phi_d, att.phi), jnp.where(ideal, theta_d, att.theta),
-                      jnp.where(ideal, 0.0, att.p), jnp.where(ideal, 0.0, att.q))
-            u_W = uniform_draw(skey_W, segment_index(k, dt, spec.gust_hold))
-            spec_fin = spec
+    return fly
 
-            def f(tt, ss):
-                es, at = ss
-                d = engagement.derivatives(tt, es, act_P, act_T, params)
-                a_P = quad_accel(tt, es.v_P, at, T, spec_fin, u_W)
-                da = att_deriv(at, phi_d, theta_d, spec_fin)
-                da = Att(*(jnp.where(ideal, 0.0, x) for x in da))
-                return d._replace(v_P=a_P), da
 
-            s_next, att_next = step_fn(f, t, (s, att), dt)
-            ext["att"] = att_next
-        else:
-            s_next = step_fn(lambda tt, ss: engagement.derivatives(tt, ss, act_P, act_T, params), t, s, dt)
-            s_next = engagement.project_speed(s_next, s, act_P, dt)   # as the kinematic step
+def make_step(k0, k1, params: EngagementParams, config: SimConfig):
+    """Scan carry ``(state, held, acc, ext)`` and step for the non-kinematic configurations.
+
+    Per step: the law's view (:func:`jaxguide.sim.sensors.make_estimator`, or the
+    truth), the held command (:func:`jaxguide.sim.stepkit.hold_command`), the
+    unit draws, the plant (:func:`make_flight`), metrics
+    (:func:`jaxguide.sim.stepkit.close_step`).
+    """
+    if config.plant not in PLANT_MODELS:
+        raise ValueError(f"plant: unknown {config.plant!r}; allowed: {', '.join(PLANT_MODELS)}")
+    dt = config.dt
+    s0, cmd0, acc0 = initial_carry(params, config)
+    ext0 = {**plant_carry(params, config), **sensors.sensor_carry(s0, params, config)}
+    estimate = sensors.make_estimator(k0, k1, params, config) if sensors.uses_estimate(config) else None
+    fly = make_flight(k0, k1, params, config)
+
+    def step(carry, k):
+        s, held, acc, ext = carry
+        t = k * dt
+        g = geometry(s)
+        g_law, ext = (g, ext) if estimate is None else estimate(k, s, ext)
+        held = hold_command(k, g, held, params, config, inputs=g_law.inputs)
+        u_T, u_D = input_draws(k, k0, k1, params, config)
+        s_next, ext = fly(k, t, s, g, g_law, held, ext, u_T, u_D)
         s_next, acc = close_step(k, s, s_next, held, acc, params, config)
         return (s_next, held, acc, ext), None
 
     return (s0, cmd0, acc0, ext0), step
-
-
-# --------------------------------------------------------------------------- P-SITL-like cases
-
-SITL_GUIDANCE_DT = 0.05     # the paper's 20 Hz guidance loop
-SITL_PHI = 0.5              # boundary layer, m/s (the exact sign chatters at 20 Hz)
-
-
-def sitl_a_lat_max(spec: PlantSpec | None = None) -> float:
-    """Lateral command limit matched to the airframe: g tan(tilt_max) (≈ 9.8 m/s² at 45°)."""
-    import numpy as np
-
-    spec = spec or PlantSpec.make()
-    return float(np.round(float(spec.g) * np.tan(float(spec.tilt_max)), 1))
-
-
-def sitl_scenario(name: str, dt: float = 0.01, spec: PlantSpec | None = None,
-                  guidance_dt: float = SITL_GUIDANCE_DT, phi: float = SITL_PHI,
-                  a_lat_max: float | None = None) -> EngagementParams:
-    """A paper scenario as the P-SITL-like case: quadrotor plant (``SimConfig(plant="quadrotor")``),
-    guidance at 20 Hz with zero-order hold, boundary layer φ = 0.5 m/s and the lateral
-    command limited to the airframe's tilt-limited authority."""
-    from jaxguide.model.params import Gains, Limits
-    from jaxguide.model.scenarios import paper_scenario
-
-    spec = spec or PlantSpec.make()
-    amax = sitl_a_lat_max(spec) if a_lat_max is None else a_lat_max
-    return paper_scenario(name, gains=Gains.make(phi=phi), limits=Limits.make(a_lat_max=amax),
-                          guidance_period_steps=max(1, int(round(guidance_dt / dt))), plant_spec=spec)

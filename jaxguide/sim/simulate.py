@@ -4,9 +4,15 @@ Guidance runs at its own rate with a zero-order hold: the command is
 recomputed every ``params.guidance_period_steps`` steps (1 = every step, the
 default) and held, piecewise constant, through the integrator's stages.  The
 target's random maneuver and the random disturbance are piecewise constant on
-the step grid too, drawn by :func:`uniform_draw`, a counter-based hash of
-(key, stream, segment index): a function of the engagement key and time only,
-so results do not depend on batching.
+the step grid too, drawn by :func:`jaxguide.sim.draws.uniform_draw`, a
+counter-based hash of (key, stream, segment index): a function of the
+engagement key and time only, so results do not depend on batching.
+
+One step (:func:`make_step`) is the kinematic plant's
+(:func:`jaxguide.sim.stepkit.make_kinematic_step`) unless the configuration
+needs a higher-fidelity plant or sensor model (:func:`needs_hifi`,
+:func:`jaxguide.sim.hifi.make_step`); both are built from the pieces of
+:mod:`jaxguide.sim.stepkit`.
 
 A batch is simulated in structure-of-arrays layout: :func:`simulate_batch`
 moves the batch axis of every parameter to the end (3-vectors become
@@ -21,36 +27,17 @@ is recorded only when ``SimConfig.save_stride`` is set, every that many steps.
 from __future__ import annotations
 
 import functools
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
 
 from jaxguide.model import metrics
-from jaxguide.sim.draws import key_words, profile_draw, segment_index, stream_key, uniform_draw
-from jaxguide.model.engagement import (EngagementState, derivatives, geometry, initial_state, project_speed,
-                         step_actuations)
-from jaxguide.model.frames import norm
-from jaxguide.model.guidance import Command, guidance
+from jaxguide.model.engagement import EngagementState
+from jaxguide.model.guidance import Command
 from jaxguide.model.params import EngagementParams, SimConfig
-
-
-def rk4_step(f: Callable, t, s, dt):
-    """Classical fourth-order Runge–Kutta step for ``ds/dt = f(t, s)`` on pytrees."""
-    tm = jax.tree_util.tree_map
-    k1 = f(t, s)
-    k2 = f(t + 0.5 * dt, tm(lambda x, k: x + 0.5 * dt * k, s, k1))
-    k3 = f(t + 0.5 * dt, tm(lambda x, k: x + 0.5 * dt * k, s, k2))
-    k4 = f(t + dt, tm(lambda x, k: x + dt * k, s, k3))
-    return tm(lambda x, a, b, c, d: x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d), s, k1, k2, k3, k4)
-
-
-def euler_step(f: Callable, t, s, dt):
-    """Explicit Euler step."""
-    return jax.tree_util.tree_map(lambda x, k: x + dt * k, s, f(t, s))
-
-
-INTEGRATORS = {"rk4": rk4_step, "euler": euler_step}
+from jaxguide.sim import hifi
+from jaxguide.sim.draws import key_words
+from jaxguide.sim.stepkit import make_kinematic_step
 
 
 def _record(t, s: EngagementState, cmd: Command):
@@ -75,58 +62,11 @@ def simulate(key, params: EngagementParams, config: SimConfig):
     return _simulate(k0, k1, params, config)
 
 
-def initial_carry(params: EngagementParams, config: SimConfig):
-    """State, first command and metric accumulator at t = 0 (shared by every plant's step)."""
-    s0 = initial_state(params)
-    g0 = geometry(s0)
-    cmd0 = guidance(g0.inputs, params.gains, params.bounds, params.limits, config.law)
-    acc0 = metrics.init(g0.inputs.r, params.bounds, g0.inputs.V_P - params.bounds.V_d)
-    return s0, cmd0, acc0
-
-
-def input_draws(k, k0, k1, params: EngagementParams, config: SimConfig):
-    """Unit draws (u_T, u_D) of step k for the target maneuver and the disturbance.
-
-    Random piecewise-constant segments when ``random_inputs``, zeros otherwise;
-    a falsification profile (``target_profile_points``) replaces u_T.
-    """
-    zeros3 = jnp.zeros((3,) + jnp.shape(params.bounds.r_d), jnp.result_type(float))
-    u_T = u_D = zeros3
-    if config.random_inputs:
-        u_T = uniform_draw(stream_key(k0, k1, 0), segment_index(k, config.dt, params.target.body_hold))
-        u_D = uniform_draw(stream_key(k0, k1, 1),
-                           segment_index(k, config.dt, params.disturbance.rand_hold))
-    if config.target_profile_points:
-        u_T = profile_draw(params.target.profile, k, config.n_steps, config.target_profile_points)
-    return u_T, u_D
-
-
-def hold_command(k, g, held: Command, params: EngagementParams, config: SimConfig,
-                 inputs=None) -> Command:
-    """The law's command, refreshed every ``guidance_period_steps`` steps, else held.
-
-    ``inputs`` are the measurements the law sees (default: the truth ``g.inputs``).
-    """
-    new = guidance(g.inputs if inputs is None else inputs, params.gains, params.bounds,
-                   params.limits, config.law)
-    update = (k % params.guidance_period_steps) == 0
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(update, a, b), new, held)
-
-
-def close_step(k, s, s_next, held: Command, acc, params: EngagementParams, config: SimConfig):
-    """Mask padding steps of a decimated scan and fold the new sample into the metrics."""
-    dt, n_steps = config.dt, config.n_steps
-    stride = config.save_stride or n_steps
-    active = True
-    if -(-n_steps // stride) * stride != n_steps:    # static: only then can a step be inactive
-        active = k < n_steps
-        s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), s_next, s)
-    ss_start = int(round((1.0 - config.ss_fraction) * n_steps))
-    r = norm(s_next.p_T - s_next.p_P)
-    v_err = norm(s_next.v_P) - params.bounds.V_d
-    acc = metrics.update(acc, k * dt + dt, r, v_err, held, params.bounds, dt,
-                         (k + 1) > ss_start, active)
-    return s_next, acc
+def needs_hifi(config: SimConfig) -> bool:
+    """Whether a configuration needs the higher-fidelity step (else the kinematic fast path)."""
+    return (getattr(config, "plant", "kinematic") != "kinematic"
+            or getattr(config, "sensors", "truth") != "truth"
+            or int(getattr(config, "delay_max", 0)) > 0)
 
 
 def make_step(k0, k1, params: EngagementParams, config: SimConfig):
@@ -134,29 +74,15 @@ def make_step(k0, k1, params: EngagementParams, config: SimConfig):
 
     Parameters of any batch shape (3-vectors ``(3, *batch)``).  Exposed so the
     cost of exactly one step can be compiled and inspected
-    (:func:`jaxguide.sim.workload.step_cost`).  The lagged and quadrotor plants and
-    the sensor models have their own step (:mod:`jaxguide.sim.hifi`), built
-    from the same pieces.
+    (:func:`jaxguide.sim.workload.step_cost`).  The kinematic plant with truth
+    sensors takes the fast path (:func:`jaxguide.sim.stepkit.make_kinematic_step`,
+    carry ``(s, held, acc)``); the lagged and quadrotor plants and the sensor
+    models have their own step (:func:`jaxguide.sim.hifi.make_step`, carry
+    ``(s, held, acc, ext)``), built from the same pieces.
     """
-    from jaxguide.sim import hifi as plants_hifi
-    if plants_hifi.needs_hifi(config):  # lagged/quadrotor plants, sensors: carry (s, held, acc, ext)
-        return plants_hifi.make_step(k0, k1, params, config)
-    dt = config.dt
-    step_fn = INTEGRATORS[config.integrator]
-
-    def step(carry, k):
-        s, held, acc = carry
-        t = k * dt
-        g = geometry(s)
-        held = hold_command(k, g, held, params, config)
-        u_T, u_D = input_draws(k, k0, k1, params, config)
-        act_P, act_T = step_actuations(t + 0.5 * dt, s, g, held.body, params, u_T, u_D)
-        s_next = step_fn(lambda tt, ss: derivatives(tt, ss, act_P, act_T, params), t, s, dt)
-        s_next = project_speed(s_next, s, act_P, dt)
-        s_next, acc = close_step(k, s, s_next, held, acc, params, config)
-        return (s_next, held, acc), None
-
-    return initial_carry(params, config), step
+    if needs_hifi(config):
+        return hifi.make_step(k0, k1, params, config)
+    return make_kinematic_step(k0, k1, params, config)
 
 
 def _simulate(k0, k1, params: EngagementParams, config: SimConfig):

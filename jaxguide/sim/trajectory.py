@@ -34,12 +34,10 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.model import frames
-
-from jaxguide.sim import simulate as integrate
-
-from jaxguide.sim import validation
 from jaxguide.model.metrics import METRIC_NAMES
 from jaxguide.model.params import EngagementParams, SimConfig
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim import validation
 
 COLUMNS = ("t", "eps", "r", "r_dot", "V_P", "v_err", "V_T", "theta", "psi", "gamma_P", "chi_P",
            "x_P", "y_P", "z_P", "x_T", "y_T", "z_T", "a_r", "a_gamma", "a_chi", "U", "z", "J", "D")

@@ -15,7 +15,7 @@ import warnings
 import numpy as np
 
 from jaxguide.model import theory
-from jaxguide.model.params import EngagementParams, SimConfig
+from jaxguide.model.params import PLANT_MODELS, EngagementParams, SimConfig
 
 
 class InputError(ValueError):
@@ -56,8 +56,8 @@ def validate_config(config: SimConfig) -> None:
         raise InputError(f"save_stride: {config.save_stride} is out of range; allowed: >= 1")
     if not 0.0 < config.ss_fraction <= 1.0:
         raise InputError(f"ss_fraction: {config.ss_fraction} is out of range; allowed: (0, 1]")
-    if getattr(config, "plant", "kinematic") not in ("kinematic", "lagged", "quadrotor"):
-        raise InputError(f"plant: unknown {config.plant!r}; allowed: kinematic, lagged, quadrotor")
+    if getattr(config, "plant", "kinematic") not in PLANT_MODELS:
+        raise InputError(f"plant: unknown {config.plant!r}; allowed: {', '.join(PLANT_MODELS)}")
     if getattr(config, "sensors", "truth") not in ("truth", "filtered"):
         raise InputError(f"sensors: unknown {config.sensors!r}; allowed: truth, filtered")
     if int(getattr(config, "delay_max", 0)) < 0:

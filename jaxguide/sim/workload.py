@@ -21,16 +21,24 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from jaxguide.sim import simulate as integrate
+try:
+    from jax import shard_map
+except ImportError:  # older JAX: still in jax.experimental
+    from jax.experimental.shard_map import shard_map
+
 from jaxguide.model.params import EngagementParams, SimConfig, TargetSpec
 from jaxguide.model.scenarios import paper_scenario
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim.draws import key_words
 
 BODY_AMAX = (0.2, 1.0, 1.0)
 BODY_HOLD = 1.0
@@ -74,12 +82,6 @@ def sharded_simulator(config: SimConfig, devices=None):
     devices = list(devices if devices is not None else jax.local_devices())
     if len(devices) == 1:
         return jax.jit(lambda k, p: integrate.simulate_soa(k, p, config)[0]), None
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-
-    try:
-        from jax import shard_map
-    except ImportError:  # older JAX
-        from jax.experimental.shard_map import shard_map
     mesh = Mesh(np.array(devices), ("b",))
     body = lambda k, p: integrate.simulate_soa(k, p, config)[0]  # noqa: E731
     try:  # each shard's scan carry mixes per-shard and constant values: no VMA check
@@ -98,8 +100,6 @@ def peak_rss_mb() -> float:
                     return int(line.split()[1]) / 1024.0
     except OSError:
         pass
-    import resource
-
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -114,7 +114,7 @@ def step_cost(batch: int = 1024, dt: float = 0.01):
     """
     keys, params = workload(batch)
     config = workload_config(100, dt)
-    k0, k1 = integrate.key_words(keys)
+    k0, k1 = key_words(keys)
     soa = integrate.to_soa(params)
 
     def one(k0, k1, soa):

@@ -1,11 +1,12 @@
 """A sweep's chunks on a Dask distributed cluster (``jaxguide sweep --scheduler tcp://HOST:PORT``).
 
-The client (:func:`jaxguide.study.sweep.run_plan` with ``scheduler=``) opens the
+The client (:func:`jaxguide.study.runner.run_plan` with ``scheduler=``) opens the
 run directory, finds the missing chunks exactly as a local run does and
 submits one task per missing chunk.  A task gets the study (its parsed TOML
 dict, a few kB) and the chunk index, rebuilds the engagement table on the
-worker (``studies.expand`` is a function of the study only; the worker checks
-the study fingerprint), runs the chunk with the worker's own devices and
+worker (:func:`jaxguide.study.table.expand` is a function of the study only; the
+worker checks the study fingerprint), runs the chunk with the worker's own devices
+(:mod:`jaxguide.study.chunks`, the local runner's chunk code) and
 returns the chunk's result table.  The client writes each returned chunk
 atomically to ``DIR/chunks/`` as it arrives (any order), then merges
 ``results.parquet`` as in a local run; so ``--resume`` after an interrupted
@@ -21,6 +22,9 @@ that the worker's ``--xla_cpu_max_isa`` is the client's (and fails with a
 message otherwise) and runs with the client's x64 setting.  A CPU worker uses its local JAX devices
 (one by default), so run one single-threaded worker process per core:
 ``dask worker tcp://HOST:8786 --nworkers auto --nthreads 1 --preload jaxguide``.
+
+``distributed`` is an optional dependency (``jaxguide[dask]``): it is imported
+only inside the functions that talk to the cluster.
 """
 
 from __future__ import annotations
@@ -32,7 +36,12 @@ import threading
 import uuid
 import warnings
 
-from jaxguide.study import studies
+import jax
+
+from jaxguide.sim.validation import InputError
+from jaxguide.study import chunks
+from jaxguide.study.parse import load_study
+from jaxguide.study.table import expand
 
 _PLANS: dict = {}
 _LOCK = threading.Lock()
@@ -51,22 +60,18 @@ def _worker_plan(raw: dict, fingerprint: str):
         if plan is None:
             with warnings.catch_warnings():   # the client has shown them
                 warnings.simplefilter("ignore")
-                st = studies.load_study(raw)
+                st = load_study(raw)
             if st.fingerprint() != fingerprint:
                 raise RuntimeError(f"jaxguide worker: the study rebuilt on {platform.node()} has "
                                    f"fingerprint {st.fingerprint()}, the client's {fingerprint} "
                                    "(different jaxguide versions?)")
-            plan = studies.expand(st, validate=False, warn=False)   # validated by the client
+            plan = expand(st, validate=False, warn=False)   # validated by the client
             _PLANS[fingerprint] = plan
         return plan
 
 
 def compute_chunk(raw: dict, fingerprint: str, chunk: int, j: int, x64: bool, isa: str | None):
     """Task: chunk ``j`` (``chunk`` rows) of the study; returns ``(j, DataFrame, worker info)``."""
-    import jax
-
-    from jaxguide.study import sweep
-
     if _isa_flag() != isa:
         raise RuntimeError(
             f"jaxguide worker on {platform.node()}: XLA_FLAGS has --xla_cpu_max_isa={_isa_flag()}, "
@@ -74,10 +79,10 @@ def compute_chunk(raw: dict, fingerprint: str, chunk: int, j: int, x64: bool, is
             "with the same XLA_FLAGS / JAXGUIDE_NATIVE_ISA as the client and --preload jaxguide.")
     with jax.enable_x64(bool(x64)):
         plan = _worker_plan(raw, fingerprint)
-        runner = sweep.ChunkRunner(plan.config, plan.study.seed)
-        df = sweep._compute_chunk(plan, runner, int(chunk), int(j))
+        runner = chunks.ChunkRunner(plan.config, plan.study.seed)
+        df = chunks.compute_chunk(plan, runner, int(chunk), int(j))
     try:
-        from distributed import get_worker
+        from distributed import get_worker   # optional dependency (jaxguide[dask])
 
         addr = get_worker().address
     except Exception:   # run outside a worker (tests, debugging)
@@ -94,10 +99,8 @@ class DaskChunks:
 
     def __init__(self, scheduler, plan, chunk: int, todo):
         try:
-            import distributed
+            import distributed   # optional dependency (jaxguide[dask])
         except ImportError:
-            from jaxguide.sim.validation import InputError
-
             raise InputError("--scheduler: needs the 'distributed' package "
                              "(pip install 'jaxguide[dask]')") from None
         self.plan, self.chunk, self.todo = plan, int(chunk), list(todo)
@@ -111,18 +114,14 @@ class DaskChunks:
             try:
                 self.client = distributed.Client(str(scheduler), timeout="30s")
             except (OSError, TimeoutError) as exc:
-                from jaxguide.sim.validation import InputError
-
                 raise InputError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
             self._own = True
         self.address = self.client.scheduler.address
 
     def __iter__(self):
-        import jax
-
         if self.client is None:
             return
-        from distributed import as_completed
+        from distributed import as_completed   # optional dependency (jaxguide[dask])
 
         st = self.plan.study
         args = (st.raw, st.fingerprint(), self.chunk)

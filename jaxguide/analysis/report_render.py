@@ -1,0 +1,374 @@
+"""Render a :class:`jaxguide.analysis.report_summary.ReportSummary` as the report document.
+
+:func:`render` builds a :class:`jaxguide.analysis.document.Doc` section by
+section from the summary's numbers (it computes none of them, except the
+figures' derived colour scales); :func:`footer` adds the timing line.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+from importlib.metadata import PackageNotFoundError, version
+
+import numpy as np
+import pandas as pd
+
+from jaxguide.analysis import distribution_plots as dp
+from jaxguide.analysis import plots
+from jaxguide.analysis import report_plots as rp
+from jaxguide.analysis.cells import FAILURE_NOTE, OBJECTIVE_LABELS, axis_name
+from jaxguide.analysis.document import Doc
+from jaxguide.analysis.report_summary import ReportSummary, Sensitivities, Worst
+
+SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
+           ("ss_bound_corrected_med", "corrected bound (cell median)"))
+CELL_COLUMNS = ("n", "k", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper", "rule_of_three",
+                "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median")
+
+
+def fmt_p(v) -> str:
+    """A probability: 0, 3 significant digits, or scientific below 1e-3; '—' if not finite."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    v = float(v)
+    if v == 0:
+        return "0"
+    return f"{v:.3g}" if v >= 1e-3 else f"{v:.2e}"
+
+
+def _axes_text(axes, values) -> str:
+    return ", ".join(f"{axis_name(a)} = {rp.fmt_value(values[a])}" for a in axes if a in values)
+
+
+def _version() -> str:
+    try:
+        return version("jaxguide")
+    except PackageNotFoundError:    # running from a source tree that was never installed
+        return "unknown"
+
+
+# ====================================================================== study, overall, cells
+
+def _study_section(doc: Doc, s: ReportSummary) -> None:
+    run = s.run
+    doc.h(1, "Study and provenance")
+    doc.p(f"Run directory: `{run.dir}`. Engagements: **{len(s.df)}** in **{len(s.cells)}** grid "
+          f"cell(s); grid axes: {', '.join(f'`{a}`' for a in run.axes) or 'none'}.")
+    doc.table(s.provenance)
+    if run.study:
+        doc.p("Study file (`study.toml`):")
+        doc.code(s.study_text, lang="toml")
+
+
+def _overall_section(doc: Doc, s: ReportSummary) -> None:
+    pct, o, cert = f"{s.confidence:.0%}", s.overall, s.certification
+    doc.h(1, "Violation probability")
+    doc.p(f"Definition: {FAILURE_NOTE}. Intervals are exact (Clopper–Pearson): two-sided "
+          f"{pct}, and the one-sided {pct} upper bound. The overall figure pools all cells "
+          "(an engagement drawn uniformly from the grid), so it describes the study, not one gain.")
+    orow = dict(scope="overall", n=o["n"], failures=o["k"], violated=o["n_violated"],
+                nonfinite=o["n_nonfinite"], rate=o["p_hat"],
+                **{f"two-sided {pct} CI": f"[{fmt_p(o['ci_lo'])}, {fmt_p(o['ci_hi'])}]",
+                   f"one-sided {pct} upper": o["upper"]})
+    if s.zero_failure_upper is not None:
+        orow["1 − β^(1/n)"] = s.zero_failure_upper
+        orow["rule of three 3/n"] = o["rule_of_three"]
+    doc.table(pd.DataFrame([orow]), fmt={"rate": fmt_p, f"one-sided {pct} upper": fmt_p,
+                                         "1 − β^(1/n)": fmt_p, "rule of three 3/n": fmt_p})
+    doc.p(f"To certify a violation probability below **{s.target_p:g}** at {pct} confidence with "
+          f"zero failures needs n = ⌈ln β / ln(1 − ε_p)⌉ = **{cert['zero_failure_samples']}** "
+          f"engagements per configuration (β = {1 - s.confidence:.3g}). This run has "
+          f"{cert['samples_per_cell']} per cell (fewest); {cert['cells_meeting']} cell(s) meet it.")
+    doc.table(s.certify_table)
+
+
+def _cells_section(doc: Doc, s: ReportSummary) -> None:
+    pct, cells = f"{s.confidence:.0%}", s.cells
+    doc.h(2, "Per grid cell")
+    show = ["cell", *s.run.axes, *CELL_COLUMNS]
+    if "t_conv_median" in cells:
+        show += ["t_conv_settled", "t_conv_median", "t_conv_p90"]
+    pfmt = {c: fmt_p for c in ("p_hat", "ci_lo", "ci_hi", "upper", "rule_of_three")}
+    doc.p(f"k = failures, p_hat = k/n, [ci_lo, ci_hi] two-sided exact {pct}, upper = one-sided "
+          f"exact {pct} (for k = 0: 1 − β^(1/n)), rule_of_three = 3/n (k = 0 only); margins, "
+          "ε_ss in m; ε_ss over finite engagements; margin_worst = −∞ if a cell has a non-finite "
+          "engagement (its metrics froze at the last finite sample).")
+    doc.table(cells[[c for c in show if c in cells]], fmt=pfmt)
+
+
+# ====================================================================== grid maps
+
+def _margin_span(cells: pd.DataFrame) -> float:
+    """Half-range of the margin colour scale: the largest positive margin (≥ 1 m)."""
+    v = pd.to_numeric(cells.get("margin_worst", pd.Series(dtype=float)), errors="coerce").to_numpy(float)
+    v = v[np.isfinite(v)]
+    return float(max(1.0, np.max(np.abs(v[v > 0])) if (v > 0).any() else 1.0))
+
+
+def _grid_specs(cells: pd.DataFrame) -> list:
+    """(figure name, column, label, plot keywords, caption) of the per-cell maps."""
+    span = _margin_span(cells)
+    specs = [
+        ("grid_margin", "margin_worst", "worst margin min(b − ε, ε + a) (m)",
+         dict(cmap="RdYlGn", center=0.0, vmin=-span, vmax=span),
+         "Worst margin in each cell (≤ 0: some engagement violated the safe set; the colour "
+         "scale is clipped, the text gives the value; −∞: a non-finite engagement)."),
+        ("grid_eps_ss_median", "eps_ss_median", r"median $\epsilon_{ss}$ (m)",
+         dict(cmap="viridis", text="{eps_ss_median:.2g}\nvs {ss_bound_printed_med:.2g}",
+              text_cols=["ss_bound_printed_med"], refs=SS_REFS),
+         "Median steady-state error per cell; the text gives it beside the printed bound "
+         "(median over the cell)."),
+        ("grid_eps_ss_p95", "eps_ss_p95", r"95th-percentile $\epsilon_{ss}$ (m)",
+         dict(cmap="viridis", text="{eps_ss_p95:.2g}\nvs {ss_bound_printed_med:.2g}",
+              text_cols=["ss_bound_printed_med"], refs=SS_REFS),
+         "95th percentile of the steady-state error per cell, beside the printed bound."),
+        ("grid_effort", "effort_median", r"median effort $\int J\,dt$", dict(cmap="magma_r"),
+         "Median control effort per cell."),
+    ]
+    if "ss_ratio_log10" in cells:
+        specs.insert(3, ("grid_ss_ratio", "ss_ratio_log10",
+                         r"log$_{10}$(p95 $\epsilon_{ss}$ / printed bound)",
+                         dict(cmap="coolwarm", center=0.0),
+                         "Ratio of the 95th-percentile ε_ss to the printed bound (log10; > 0: "
+                         "the bound is exceeded by at least 5 % of the cell). Grey: bound 0 or ε_ss 0."))
+    if "t_conv_median" in cells and cells["t_conv_median"].notna().any():
+        specs.append(("grid_t_conv", "t_conv_median", "median convergence time (s)",
+                      dict(cmap="viridis_r"), "Median convergence time of the re-simulated "
+                      "engagements per cell (grey: not settled)."))
+    return specs
+
+
+def _grid_figures(doc: Doc, cells: pd.DataFrame, axes, confidence) -> None:
+    pct = f"{confidence:.0%}"
+    doc.figure("grid_violation", rp.plot_violation_grid(cells, axes, confidence=confidence),
+               f"Violation probability per cell: observed k/n and the exact one-sided {pct} "
+               "upper bound (Clopper–Pearson).")
+    cells = cells.copy()
+    if {"eps_ss_p95", "ss_bound_printed_med"} <= set(cells):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = cells["eps_ss_p95"] / cells["ss_bound_printed_med"]
+        cells["ss_ratio_log10"] = np.log10(ratio.where(ratio > 0))
+    for name, col, label, kw, caption in _grid_specs(cells):
+        if col not in cells or not cells[col].notna().any():
+            continue
+        hline = 0.0 if col == "margin_worst" else None
+        fig = rp.plot_grid_metric(cells, axes, col, label=label, hline=hline,
+                                  hline_label="boundary" if hline is not None else None, **kw)
+        doc.figure(name, fig, caption)
+
+
+def _grid_section(doc: Doc, s: ReportSummary) -> None:
+    doc.h(1, "Grid maps")
+    if s.pool_note:
+        doc.p(s.pool_note)
+    axes = s.figure_axes
+    if axes:
+        doc.p("Main grid axes: " + ", ".join(f"`{a}`" for a in axes[:2])
+              + (f"; one panel per value of `{axes[2]}`" if len(axes) > 2 else "") + ".")
+    _grid_figures(doc, s.figure_cells, axes, s.confidence)
+
+
+# ====================================================================== sensitivities
+
+def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
+    doc.h(2, "Gain sensitivities")
+    if s.sensitivity_error is not None:
+        doc.p(f"**Gain sensitivities failed** ({s.sensitivity_error}); the rest of the report "
+              "is unaffected.")
+        return
+    sens: Sensitivities = s.sensitivities
+    where = (f"cell {sens.cell} ({'top recommended' if sens.recommended_cell else 'no recommended cell: the first'})"
+             if sens.cell is not None else "the run's only cell")
+    axes_txt = _axes_text(s.run.axes, sens.axis_values)
+    doc.p(f"Derivatives of the worst margin `margin_min`, the soft margin (soft-min, "
+          f"T = {sens.temperature:g} m) and `eps_ss` with respect to the gains and bounds, by automatic "
+          f"differentiation through the simulator (forward mode, `jax.jacfwd`; float64), for engagement {sens.id} of "
+          f"{where}{f' ({axes_txt})' if axes_txt else ''}, over the first {sens.tf:g} s of flight "
+          f"(the run's dt = {sens.dt:g} s; `eps_ss` is the mean |ε| over the last "
+          f"{sens.ss_fraction:.0%} of that shortened run). `FD check`: central finite differences "
+          "(relative step 1e-5); `FD rel. error` is the larger relative error of the two derivatives, "
+          "`ok` if each agrees within 1 % (or 1e-6 absolute). "
+          "`margin_min` is a minimum over time: its derivative is that of the argmin sample.")
+    for n in sens.notes:
+        doc.p(n)
+    doc.table(sens.table[["parameter", "value", "d margin_min/dθ", "d eps_ss/dθ", "d soft margin/dθ",
+                          "FD rel. error", "FD check"]])
+
+
+# ====================================================================== distributions, ε_ss
+
+def _distribution_section(doc: Doc, s: ReportSummary) -> None:
+    doc.h(1, "Distributions over all engagements")
+    doc.figure("ecdf_eps", dp.plot_eps_ecdf(s.df), "Empirical CDFs of ε_min and ε_max over each "
+               "engagement; dashed lines at −a and b (the safe set).")
+    doc.figure("margin_hist", dp.plot_margin_hist(s.df), "Histogram of the worst margin "
+               "min over time of min(b − ε, ε + a); ≤ 0 m is a violation (log counts).")
+
+
+def _cell_list(cell_ids, cells: pd.DataFrame, axes, frac_col: str | None = None) -> str:
+    sub = cells[cells["cell"].isin(cell_ids)]
+    if frac_col in sub:
+        sub = sub.sort_values(frac_col)
+    parts = []
+    for _, r in sub.head(40).iterrows():
+        vals = _axes_text(axes, r)
+        if frac_col in r and pd.notna(r[frac_col]):
+            vals += f"{': ' if vals else ''}holds in {r[frac_col]:.0%}"
+        parts.append(f"cell {int(r['cell'])}" + (f" ({vals})" if vals else ""))
+    more = len(sub) - 40
+    return "; ".join(parts) + (f"; … and {more} more" if more > 0 else "") + "."
+
+
+def _ss_section(doc: Doc, s: ReportSummary) -> None:
+    ss, window, cells, axes = s.ss, s.window, s.cells, s.run.axes
+    doc.h(1, "Steady-state bound verdict")
+    doc.p("The paper's bound (|Δ| / (max(a, b)² K1 K2))^(1/3) (printed) and the corrected bound "
+          "(`jaxguide.model.theory.ss_bound_corrected`: sliding residual of the sampled sign or the "
+          "boundary layer, min(a, b) instead of max(a, b); undefined where |Δ| ≥ K2 or no "
+          "equilibrium exists), checked against ε_ss = mean |ε| over the final window, among "
+          "finite engagements where the bound is defined (violated engagements included: the "
+          "claim is about the steady state).")
+    pctf = lambda v: f"{v:.1%}" if v == v else "—"  # noqa: E731
+    doc.table(pd.DataFrame(ss["table"]), fmt={"fraction holds": pctf, "fraction holds there": pctf})
+    if window is not None:
+        doc.p(f"`reached before window`: engagements whose estimated reaching phase "
+              f"|α(ε(0))| / (K2 − sup|Δ|) ends before the ε_ss window starts (t = {window:g} s); "
+              f"{ss['not_reached']} finite engagement(s) are still reaching the sliding surface "
+              "then (large K1 and ε(0) give |α(ε(0))| of 10²–10³ m/s, closed at only K2 − |Δ| "
+              "m/s²), so their ε_ss is not a steady-state error.")
+    for key, label, frac in (("printed_fail_cells", "printed", "ss_printed_holds"),
+                             ("corrected_fail_cells", "corrected", "ss_corrected_holds")):
+        bad = ss[key]
+        if bad:
+            doc.p(f"Cells where the **{label}** bound fails in some engagement ({len(bad)} of "
+                  f"{len(cells)}, worst first): " + _cell_list(bad, cells, axes, frac))
+        elif ss["table"]:
+            doc.p(f"The {label} bound holds in every engagement of every cell (where defined).")
+    if ss.get("zero_bound"):
+        doc.p(f"{ss['zero_bound']} engagement(s) have a printed bound of 0 (|Δ| = 0: no target "
+              "acceleration and no disturbance); any nonzero ε_ss (e.g. from chattering of the "
+              "exact sign at a fixed step) then counts as a failure of that bound.")
+    if ss.get("corrected_undefined"):
+        doc.p(f"The corrected bound is undefined (no sliding mode, |Δ| ≥ K2, or no quasi-static "
+              f"equilibrium inside the safe set) for {ss['corrected_undefined']} finite "
+              "engagement(s); they are left out of its fraction.")
+    doc.figure("ss_scatter", dp.plot_ss_scatter(s.df), "Measured ε_ss against the predicted bound "
+               "(log–log). Points above y = x break the bound.")
+
+
+# ====================================================================== worst engagements
+
+def _worst_figures(doc: Doc, s: ReportSummary, group, number: int, plotted: set) -> None:
+    """Per engagement the range error and the 3D paths (once each), then an overlay."""
+    worst: Worst = s.worst
+    overlay = []
+    for rec, (idx, row) in zip(group.records, group.rows.iterrows()):
+        traj = worst.trajectories[idx]
+        overlay.append((f"id {rec['id']} ({rec['status']}, margin {rp.fmt_value(rec['margin_min'])} m)",
+                        traj))
+        if rec["id"] in plotted:
+            continue
+        plotted.add(rec["id"])
+        a, b = float(row["a"]), float(row["b"])
+        axes_txt = _axes_text(s.run.axes, row)
+        label = f"id {rec['id']}" + (f" ({axes_txt})" if axes_txt else "")
+        doc.h(3, f"Engagement {rec['id']} (cell {rec['cell']}, {rec['status']})")
+        doc.figure(f"worst_{rec['id']}_errors", plots.plot_errors(traj, (a, b), title=label),
+                   f"Engagement {rec['id']}: range error with −a and b, and speed error.")
+        doc.figure(f"worst_{rec['id']}_traj3d", plots.plot_trajectory_3d(traj, title=label),
+                   f"Engagement {rec['id']}: 3D trajectories of pursuer and target.")
+    a_vals, b_vals = group.rows["a"].unique(), group.rows["b"].unique()
+    a = float(a_vals[0]) if len(a_vals) == 1 else None
+    b = float(b_vals[0]) if len(b_vals) == 1 else None
+    doc.figure(f"worst_overlay_{number}", dp.plot_error_overlay(overlay, a, b),
+               f"Range error of the worst engagements ({group.title}), overlaid.")
+
+
+def _worst_section(doc: Doc, s: ReportSummary) -> None:
+    worst: Worst = s.worst
+    doc.h(1, "Worst engagements")
+    if not worst.groups:
+        doc.p("No engagements.")
+        return
+    if worst.rerun_error is not None:
+        doc.p(f"**Re-simulation failed** ({worst.rerun_error}): no trajectories. A run "
+              "written by an older jaxguide may lack input columns the current code needs.")
+    plotted: set = set()
+    for number, group in enumerate(worst.groups, start=1):
+        doc.h(2, f"Worst {len(group.rows)}: {group.title}")
+        doc.table(group.table)
+        if worst.resimulated:
+            n_bad = group.n_differ
+            doc.p("`rerun margin_min`: the engagement re-simulated for this report (same "
+                  "parameters and key, trajectory recorded); it should equal `margin_min`."
+                  + (f" **{n_bad} of {len(group.table)} differ by more than 0.1 %**: the code, "
+                     "precision or CPU code generation differs from the run's, and the sliding "
+                     "mode amplifies rounding; the plots show the re-simulation." if n_bad else ""))
+        doc.p("Re-run one exactly (same parameters, same key; full trajectory, figures and a "
+              "comparison with the stored metrics) with:")
+        doc.code("\n".join(rec["command"] for rec in group.records))
+        if worst.resimulated:
+            _worst_figures(doc, s, group, number, plotted)
+
+
+# ====================================================================== recommendation, hold-out
+
+def _recommend_section(doc: Doc, s: ReportSummary) -> None:
+    rec, cells = s.recommendation, s.cells
+    doc.h(1, "Gain recommendation")
+    doc.p("Pareto set of grid cells over: " + "; ".join(OBJECTIVE_LABELS[c] for c in rec.used)
+          + f". Convergence time: {s.conv_note}.")
+    doc.p("**Chosen on the same samples that rate it**: the intervals of these cells are "
+          "optimistic (selection bias). Use `--holdout N` for an independent check.")
+    doc.p(f"**Recommended**: {rec.rule}, ranked by upper bound, then convergence time "
+          "(p90), worst margin and effort (the order of the table). The rest of the Pareto set trades safety "
+          "for effort or speed.")
+    doc.table(rec.table, fmt={"upper": fmt_p})
+    if len(cells) > 1 and {"upper", "margin_worst"} <= set(cells):
+        doc.figure("pareto", rp.plot_pareto(cells, "upper", "margin_worst", mask=rec.mask,
+                                            x_label=OBJECTIVE_LABELS["upper"],
+                                            y_label=OBJECTIVE_LABELS["margin_worst"]),
+                   "Grid cells in the (upper bound, worst margin) plane; red: the Pareto set "
+                   "over all objectives (so a red point may look dominated in this projection).")
+
+
+def _holdout_section(doc: Doc, s: ReportSummary) -> None:
+    doc.h(1, f"Hold-out check ({s.holdout_samples} fresh samples per recommended cell)")
+    if s.holdout_error is not None:
+        doc.p(f"**Hold-out run failed** ({s.holdout_error}).")
+        return
+    doc.p(f"Independent samples (seed {s.holdout.seed}, not used to choose the cells; the same fresh "
+          f"initial conditions for every cell, i.e. common random numbers). Exact intervals at "
+          f"{s.confidence:.0%}; `upper (selection run)` is the bound the cell had in the run that "
+          "chose it.")
+    doc.table(s.holdout.table, fmt={c: fmt_p for c in ("p_hat", "ci_lo", "ci_hi", "upper",
+                                                       "upper (selection run)")})
+
+
+# ====================================================================== the document
+
+def render(s: ReportSummary, say=lambda *_: None) -> Doc:
+    """The report document of a summary (without the timing line: :func:`footer`)."""
+    doc = Doc(f"Safety report: {s.run.name}")
+    _study_section(doc, s)
+    _overall_section(doc, s)
+    _cells_section(doc, s)
+    say("report: figures")
+    _grid_section(doc, s)
+    if s.sensitivities_asked:
+        _sensitivity_section(doc, s)
+    _distribution_section(doc, s)
+    _ss_section(doc, s)
+    _worst_section(doc, s)
+    _recommend_section(doc, s)
+    if s.holdout_samples > 0:
+        _holdout_section(doc, s)
+    return doc
+
+
+def footer(doc: Doc, wall_s: float) -> None:
+    """The last line: how long the report took, and the versions."""
+    doc.p(f"Report generated in {wall_s:.1f} s by jaxguide "
+          f"{_version()} (Python {platform.python_version()}).")
+

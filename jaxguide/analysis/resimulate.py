@@ -1,0 +1,151 @@
+"""Re-simulating engagements of a finished run, and fresh samples of one of its cells.
+
+* :func:`simulate_rows`: rows of the results table re-simulated with their
+  trajectories, in fixed-shape batches (:func:`jaxguide.sim.batching.batches`)
+  with each engagement's own key (:func:`jaxguide.sim.draws.engagement_keys`),
+  so the metrics equal the sweep's;
+* :func:`convergence_time` (a trajectory's settling time) and
+  :func:`convergence_times` (of re-simulated rows);
+* :func:`holdout_run`: the study pinned to one grid cell (:func:`pin_study`)
+  and run in memory with new samples and a new seed.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+
+from jaxguide.analysis.cells import axis_name
+from jaxguide.model.metrics import METRIC_NAMES
+from jaxguide.model.params import SimConfig
+from jaxguide.sim import simulate as integrate
+from jaxguide.sim import trajectory
+from jaxguide.sim.batching import batches
+from jaxguide.sim.draws import engagement_keys
+from jaxguide.sim.validation import InputError
+from jaxguide.study.parse import load_study
+from jaxguide.study.rundir import Run
+from jaxguide.study.runner import run_plan
+from jaxguide.study.spec import Study
+from jaxguide.study.table import expand, needs_random_inputs, params_from_table
+
+RERUN_CHUNK = 32     # fixed batch shape of re-simulations (one compile per report)
+RERUN_SAMPLE_DT = 0.02
+
+#: What re-simulating a stored run can raise, so that a report catches it and goes on:
+#: a study or results table the current code cannot use (InputError from the study
+#: parser, KeyError for a missing input column, ValueError for a malformed one) and
+#: XLA failing to compile or run (jax raises XlaRuntimeError, a RuntimeError).
+RESIMULATION_ERRORS = (InputError, KeyError, ValueError, RuntimeError)
+
+
+def run_study_of(run: Run) -> Study:
+    """The checked study of a run (its ``study.toml``, else the raw dict)."""
+    src = run.dir / "study.toml"
+    return load_study(src if src.is_file() else run.study)
+
+
+def run_config(run: Run, save_stride: int | None = None,
+               study: Study | None = None) -> SimConfig:
+    """The SimConfig the run used (random inputs on iff any engagement needs them)."""
+    st = study or run_study_of(run)
+    ri = bool(run.meta["random_inputs"]) if "random_inputs" in run.meta else needs_random_inputs(run.df)
+    cfg = st.config(ri)
+    return dataclasses.replace(cfg, save_stride=save_stride) if save_stride else cfg
+
+
+def run_seed(run: Run) -> int:
+    """The run's seed (``meta.json``, else the study; 0 if neither has one)."""
+    for src in (run.meta, run.study):
+        try:
+            return int(src["seed"])
+        except (KeyError, TypeError, ValueError):
+            continue
+    return 0
+
+
+def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_DT,
+                  chunk: int = RERUN_CHUNK):
+    """Re-simulate engagements (rows of the results table) with their trajectories.
+
+    Rows run in fixed-shape batches of ``chunk`` (the last one padded), so
+    every call with the same ``sample_dt`` reuses one compiled function.
+
+    Returns:
+        ``(metrics, trajs)``: a DataFrame of the re-simulated metrics (index of
+        ``rows``) and a list of trajectory tables (:func:`jaxguide.sim.trajectory.to_frame`).
+    """
+    if not len(rows):
+        return pd.DataFrame(columns=METRIC_NAMES), []
+    st = run_study_of(run)
+    stride = max(1, int(round(sample_dt / st.dt)))
+    cfg = run_config(run, save_stride=stride, study=st)
+    mparts, trajs = [], []
+    for lo, hi, idx in batches(len(rows), chunk):
+        part, padded = rows.iloc[lo:hi], rows.iloc[idx]
+        params = params_from_table(padded)
+        keys = engagement_keys(st.seed, padded["id"].to_numpy())
+        m, traj = jax.block_until_ready(integrate.simulate_batch(keys, params, cfg))
+        m = {k: np.asarray(v)[: len(part)] for k, v in m.items()}
+        mparts.append(pd.DataFrame({k: m[k] for k in METRIC_NAMES}, index=part.index))
+        traj = {k: np.asarray(v) for k, v in traj.items()}
+        host = params_from_table(part, host=True)
+        for i in range(len(part)):
+            one = {k: v[i] for k, v in traj.items()}
+            p_i = jax.tree_util.tree_map(lambda x: x[i], host)
+            trajs.append(trajectory.to_frame(one, p_i, cfg))
+    return pd.concat(mparts), trajs
+
+
+def convergence_time(traj: pd.DataFrame, a: float, b: float, tol_frac: float = 0.1) -> float:
+    """First time after which |ε| ≤ tol_frac · min(a, b) for the rest of the run (∞ if never;
+    NaN samples count as outside the band)."""
+    t = traj["t"].to_numpy(dtype=float)
+    e = np.abs(traj["eps"].to_numpy(dtype=float))
+    if not t.size:
+        return math.nan
+    tol = tol_frac * min(a, b)
+    outside = ~(e <= tol)  # NaN counts as outside
+    if outside[-1]:
+        return math.inf
+    idx = np.nonzero(outside)[0]
+    return float(t[0]) if not idx.size else float(t[idx[-1] + 1])
+
+
+def convergence_times(run: Run, picks: pd.DataFrame, tol_frac: float) -> pd.Series:
+    """Convergence time of each picked engagement (re-simulated in one batch)."""
+    _, trajs = simulate_rows(run, picks)
+    out = [convergence_time(tr, float(r["a"]), float(r["b"]), tol_frac)
+           for tr, (_, r) in zip(trajs, picks.iterrows())]
+    return pd.Series(out, index=picks.index, dtype=float)
+
+
+def rerun_command(run_dir, eid: int, out: str | None = None) -> str:
+    """The exact shell command that re-runs one engagement."""
+    out = out or f"{Path(run_dir) / 'rerun'}/{int(eid)}"
+    return f"jaxguide rerun {run_dir} --id {int(eid)} --out {out}"
+
+
+def pin_study(raw: dict, axis_values: dict, samples: int, seed: int) -> dict:
+    """A copy of a study dict with every grid axis pinned to one value, new samples and seed.
+
+    ``axis_values`` maps grid-axis columns (``grid.K1``) or names (``K1``) to values.
+    """
+    s = copy.deepcopy(raw)
+    s["grid"] = {axis_name(k): [float(v)] for k, v in axis_values.items()}
+    if not s["grid"]:
+        s.pop("grid")
+    s["samples"] = int(samples)
+    s["seed"] = int(seed)
+    return s
+
+
+def holdout_run(run: Run, axis_values: dict, n: int, seed: int) -> pd.DataFrame:
+    """Fresh samples of one grid cell (the study pinned to it), run in memory."""
+    return run_plan(expand(load_study(pin_study(run.study, axis_values, n, seed))), out=None)

@@ -1,0 +1,101 @@
+"""The steady-state bound verdict of a run: where the printed and corrected bounds hold.
+
+The sweep records per engagement ``eps_ss`` (mean |ε| over the final
+window), the paper's printed bound and the corrected one
+(:mod:`jaxguide.model.theory`; docs/errata.md, "The steady-state claim") and
+whether each holds.  :func:`ss_verdict` counts them among the finite
+engagements where the bound is defined, and among those whose sliding-mode
+reaching phase (:func:`reaching_time_estimate`) ends before the window starts
+(:func:`window_start`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from jaxguide.analysis.cells import nonfinite_mask
+from jaxguide.study.rundir import Run
+
+
+def window_start(run: Run) -> float | None:
+    """Start of the ε_ss averaging window, (1 − ss_fraction)·tf, from meta.json or the study."""
+    tf = run.meta.get("tf", (run.study.get("sim") or {}).get("tf"))
+    frac = run.meta.get("ss_fraction", (run.study.get("sim") or {}).get("ss_fraction", 0.2))
+    try:
+        return (1.0 - float(frac)) * float(tf)
+    except (TypeError, ValueError):
+        return None
+
+
+def reaching_time_estimate(df: pd.DataFrame) -> np.ndarray:
+    """Estimated length of the sliding-mode reaching phase, |α(ε(0))| / (K2 − sup|Δ|), in s.
+
+    The range law starts far off its sliding surface: z(0) = ṙ(0) − α(ε(0)) with
+    α = −(c² − ε²) K1 ε³ (c the active bound), e.g. α ≈ −1.5·10³ m/s for
+    K1 = 0.011, ε(0) = 11.5 m, b = 15 m, and ż = −K2 sign(z) + Δ closes it at
+    no more than K2 − |Δ| m/s².  Until then ε is not in steady state.  (|ṙ(0)|
+    ≤ V_P + V_T is neglected against |α|.)  ∞ where K2 ≤ sup|Δ|.
+    """
+    need = {"r0", "r_d", "a", "b", "K1", "K2"}
+    if not need <= set(df):
+        return np.full(len(df), np.nan)
+    eps0 = df["r0"].to_numpy(float) - df["r_d"].to_numpy(float)
+    c = np.where(eps0 > 0, df["b"].to_numpy(float), df["a"].to_numpy(float))
+    alpha0 = np.abs((c * c - eps0 * eps0) * df["K1"].to_numpy(float) * eps0**3)
+    delta = df["delta_bound"].to_numpy(float) if "delta_bound" in df else 0.0
+    rate = df["K2"].to_numpy(float) - delta
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(rate > 0, alpha0 / np.where(rate > 0, rate, 1.0), np.inf)
+
+
+_BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed", "printed_fail_cells"),
+           ("ss_bound_corrected_holds", "ss_bound_corrected", "corrected", "corrected_fail_cells"))
+
+
+def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
+    """Where the steady-state bounds hold: among finite engagements where the bound is defined,
+    and among those whose estimated reaching phase ends before the averaging window
+    (starting at ``window`` s) starts.
+
+    Returns the ``ss_bound`` entry of the report's summary: ``table`` (one row per
+    bound), ``printed_fail_cells`` / ``corrected_fail_cells``, the fractions, and
+    the counts of zero / undefined bounds.
+    """
+    finite = ~nonfinite_mask(df)
+    settled = pd.Series(True, index=df.index)
+    if window is not None:
+        settled = pd.Series(reaching_time_estimate(df) < window, index=df.index)
+    table, out = [], {}
+    for col, bcol, label, key in _BOUNDS:
+        if col not in df:
+            out[key] = []
+            continue
+        bound = pd.to_numeric(df[bcol], errors="coerce") if bcol in df else pd.Series(0.0, index=df.index)
+        applicable = finite & bound.notna()
+        holds = df.loc[applicable, col].astype(bool)
+        row = {"bound": label, "finite engagements": int(finite.sum()),
+               "bound defined": int(applicable.sum()),
+               "fraction holds": float(holds.mean()) if len(holds) else math.nan,
+               "fails": int((~holds).sum())}
+        if window is not None:
+            h2 = df.loc[applicable & settled, col].astype(bool)
+            row["reached before window"] = int(len(h2))
+            row["fraction holds there"] = float(h2.mean()) if len(h2) else math.nan
+            out[f"{label}_holds_fraction_reached"] = row["fraction holds there"]
+        table.append(row)
+        bad = df.loc[applicable][~holds]
+        out[key] = sorted(int(c) for c in bad["cell"].unique()) if "cell" in bad else []
+        out[f"{label}_holds_fraction"] = float(holds.mean()) if len(holds) else None
+    out["table"] = table
+    if window is not None:
+        out["window_start_s"] = window
+        out["not_reached"] = int((finite & ~settled).sum())
+    if "ss_bound_printed" in df:
+        out["zero_bound"] = int((pd.to_numeric(df.loc[finite, "ss_bound_printed"],
+                                               errors="coerce") == 0).sum())
+    if "ss_bound_corrected" in df:
+        out["corrected_undefined"] = int(df.loc[finite, "ss_bound_corrected"].isna().sum())
+    return out

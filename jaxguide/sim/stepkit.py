@@ -1,0 +1,136 @@
+"""The pieces every plant's scan step is built from, and the kinematic plant's step.
+
+One step of the simulator, for every plant (:mod:`jaxguide.sim.simulate`
+dispatches between the kinematic step here and the higher-fidelity step of
+:mod:`jaxguide.sim.hifi`):
+
+1. the law's command, refreshed every ``params.guidance_period_steps`` steps
+   and held, piecewise constant, through the integrator's stages
+   (:func:`hold_command`, a zero-order hold);
+2. the step's unit draws of the target maneuver and the disturbance
+   (:func:`input_draws`, counter-based, :mod:`jaxguide.sim.draws`);
+3. the held actuations (:func:`jaxguide.model.engagement.step_actuations`),
+   integrated by RK4 or Euler (:data:`INTEGRATORS`) — on the kinematic plant
+   followed by the exact-speed projection (:func:`fly_kinematic`);
+4. padding mask and streaming metrics (:func:`close_step`,
+   :mod:`jaxguide.model.metrics`).
+
+The scan carry is ``(state, held command, metric accumulator)``
+(:func:`initial_carry`); the higher-fidelity plants add a fourth element.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from jaxguide.model import metrics
+from jaxguide.model.engagement import derivatives, geometry, initial_state, project_speed, step_actuations
+from jaxguide.model.frames import norm
+from jaxguide.model.guidance import Command, guidance
+from jaxguide.model.params import EngagementParams, SimConfig
+from jaxguide.sim.draws import profile_draw, segment_index, stream_key, uniform_draw
+
+
+def rk4_step(f: Callable, t, s, dt):
+    """Classical fourth-order Runge–Kutta step for ``ds/dt = f(t, s)`` on pytrees."""
+    tm = jax.tree_util.tree_map
+    k1 = f(t, s)
+    k2 = f(t + 0.5 * dt, tm(lambda x, k: x + 0.5 * dt * k, s, k1))
+    k3 = f(t + 0.5 * dt, tm(lambda x, k: x + 0.5 * dt * k, s, k2))
+    k4 = f(t + dt, tm(lambda x, k: x + dt * k, s, k3))
+    return tm(lambda x, a, b, c, d: x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d), s, k1, k2, k3, k4)
+
+
+def euler_step(f: Callable, t, s, dt):
+    """Explicit Euler step."""
+    return jax.tree_util.tree_map(lambda x, k: x + dt * k, s, f(t, s))
+
+
+INTEGRATORS = {"rk4": rk4_step, "euler": euler_step}
+
+
+def initial_carry(params: EngagementParams, config: SimConfig):
+    """State, first command and metric accumulator at t = 0 (shared by every plant's step)."""
+    s0 = initial_state(params)
+    g0 = geometry(s0)
+    cmd0 = guidance(g0.inputs, params.gains, params.bounds, params.limits, config.law)
+    acc0 = metrics.init(g0.inputs.r, params.bounds, g0.inputs.V_P - params.bounds.V_d)
+    return s0, cmd0, acc0
+
+
+def input_draws(k, k0, k1, params: EngagementParams, config: SimConfig):
+    """Unit draws (u_T, u_D) of step k for the target maneuver and the disturbance.
+
+    Random piecewise-constant segments when ``random_inputs``, zeros otherwise;
+    a falsification profile (``target_profile_points``) replaces u_T.
+    """
+    zeros3 = jnp.zeros((3,) + jnp.shape(params.bounds.r_d), jnp.result_type(float))
+    u_T = u_D = zeros3
+    if config.random_inputs:
+        u_T = uniform_draw(stream_key(k0, k1, 0), segment_index(k, config.dt, params.target.body_hold))
+        u_D = uniform_draw(stream_key(k0, k1, 1),
+                           segment_index(k, config.dt, params.disturbance.rand_hold))
+    if config.target_profile_points:
+        u_T = profile_draw(params.target.profile, k, config.n_steps, config.target_profile_points)
+    return u_T, u_D
+
+
+def hold_command(k, g, held: Command, params: EngagementParams, config: SimConfig,
+                 inputs=None) -> Command:
+    """The law's command, refreshed every ``guidance_period_steps`` steps, else held.
+
+    ``inputs`` are the measurements the law sees (default: the truth ``g.inputs``).
+    """
+    new = guidance(g.inputs if inputs is None else inputs, params.gains, params.bounds,
+                   params.limits, config.law)
+    update = (k % params.guidance_period_steps) == 0
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(update, a, b), new, held)
+
+
+def close_step(k, s, s_next, held: Command, acc, params: EngagementParams, config: SimConfig):
+    """Mask padding steps of a decimated scan and fold the new sample into the metrics."""
+    dt, n_steps = config.dt, config.n_steps
+    stride = config.save_stride or n_steps
+    active = True
+    if -(-n_steps // stride) * stride != n_steps:    # static: only then can a step be inactive
+        active = k < n_steps
+        s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), s_next, s)
+    ss_start = int(round((1.0 - config.ss_fraction) * n_steps))
+    r = norm(s_next.p_T - s_next.p_P)
+    v_err = norm(s_next.v_P) - params.bounds.V_d
+    acc = metrics.update(acc, k * dt + dt, r, v_err, held, params.bounds, dt,
+                         (k + 1) > ss_start, active)
+    return s_next, acc
+
+
+def fly_kinematic(t, s, act_P, act_T, params: EngagementParams, config: SimConfig):
+    """The kinematic plant over one step: integrate under the held actuations, then
+    restore the pursuer's exact speed (:func:`jaxguide.model.engagement.project_speed`)."""
+    dt = config.dt
+    step_fn = INTEGRATORS[config.integrator]
+    s_next = step_fn(lambda tt, ss: derivatives(tt, ss, act_P, act_T, params), t, s, dt)
+    return project_speed(s_next, s, act_P, dt)
+
+
+def make_kinematic_step(k0, k1, params: EngagementParams, config: SimConfig):
+    """Initial carry ``(state, held, acc)`` and step of the kinematic plant with truth sensors.
+
+    The fast path: no plant state, the law sees the true geometry.
+    """
+    dt = config.dt
+
+    def step(carry, k):
+        s, held, acc = carry
+        t = k * dt
+        g = geometry(s)
+        held = hold_command(k, g, held, params, config)
+        u_T, u_D = input_draws(k, k0, k1, params, config)
+        act_P, act_T = step_actuations(t + 0.5 * dt, s, g, held.body, params, u_T, u_D)
+        s_next = fly_kinematic(t, s, act_P, act_T, params, config)
+        s_next, acc = close_step(k, s, s_next, held, acc, params, config)
+        return (s_next, held, acc), None
+
+    return initial_carry(params, config), step

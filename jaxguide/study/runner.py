@@ -1,0 +1,314 @@
+"""Run an expanded study: chunk by chunk, locally or on a Dask cluster, resumable.
+
+Data flow::
+
+    Plan (table.expand) ── rows → batched pytrees ──► chunks.compute_chunk (jit, one compile)
+        ──► metrics + status + steady-state columns ──► DIR/chunks/chunk_000012.parquet
+        ──► DIR/results.parquet (merged at the end)
+
+:func:`run_plan` opens (or resumes) the run directory
+(:mod:`jaxguide.study.rundir`), computes the missing chunks
+(:mod:`jaxguide.study.chunks`; with ``scheduler=`` as Dask distributed tasks,
+:mod:`jaxguide.study.dask_runner`), writes each as it arrives, merges them and
+records the invocation (timings, compiles, devices) and the summary
+(:func:`summarize`) in ``meta.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jaxlib
+import numpy as np
+import pandas as pd
+
+from jaxguide import __version__
+from jaxguide.model.metrics import failed
+from jaxguide.sim.validation import InputError
+from jaxguide.study import dask_runner
+from jaxguide.study.chunks import ChunkRunner, chunk_bounds, compute_chunk
+from jaxguide.study.rundir import RunDir, open_run_dir, x64_enabled
+from jaxguide.study.table import Plan
+
+# --------------------------------------------------------------------------- provenance
+
+
+def code_revision() -> str:
+    """The git commit of the jaxguide source ("+dirty" if modified), or "" outside a checkout.
+
+    Results change with the code, not only with the version number; this makes
+    a run directory traceable to the exact source that produced it.
+    """
+    here = str(Path(__file__).resolve().parents[1])     # the jaxguide package
+    try:
+        rev = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--", "."],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return rev + ("+dirty" if rev and dirty else "")
+
+
+def device_description(devices=None) -> dict:
+    devices = list(devices if devices is not None else jax.local_devices())
+    d = devices[0]
+    return {"platform": d.platform, "device_kind": getattr(d, "device_kind", ""),
+            "n_devices": len(devices), "host": platform.node(), "cpu": platform.processor()
+            or platform.machine(), "cpu_count": os.cpu_count()}
+
+
+def _base_meta(plan: Plan, chunk: int, runner: ChunkRunner, n_chunks: int) -> dict:
+    st, cfg = plan.study, plan.config
+    return {
+        "study": st.name, "description": st.description, "fingerprint": st.fingerprint(),
+        "jaxguide_version": __version__, "code_revision": code_revision(), "jax_version": jax.__version__,
+        "jaxlib_version": getattr(jaxlib, "__version__", ""), "numpy_version": np.__version__,
+        "python": platform.python_version(), "device": device_description(runner.devices),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "x64": x64_enabled(),
+        "seed": st.seed, "samples": st.samples, "sampler": st.sampler, "chunk": int(chunk),
+        "chunk_padded": runner.padded_size(chunk), "n_engagements": len(plan.table),
+        "n_cells": st.n_cells, "n_chunks": n_chunks, "grid_axes": st.grid_names,
+        "grid_columns": plan.grid_columns, "dt": cfg.dt, "tf": cfg.tf, "n_steps": cfg.n_steps,
+        "integrator": cfg.integrator, "law": cfg.law, "ss_fraction": cfg.ss_fraction,
+        "random_inputs": cfg.random_inputs,
+    }
+
+
+def _load_avg():
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+@dataclasses.dataclass
+class Progress:
+    done: int
+    total: int
+    elapsed_s: float
+    rate: float          # engagements/s computed in this invocation
+    eta_s: float
+
+
+@dataclasses.dataclass
+class _Clock:
+    """When and how this invocation started (wall, CPU, load)."""
+
+    t_start: float
+    cpu_start: float
+    load_start: float | None
+    started: str
+
+    @classmethod
+    def start(cls) -> "_Clock":
+        return cls(time.perf_counter(), time.process_time(), _load_avg(),
+                   _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+
+
+@dataclasses.dataclass
+class _Loop:
+    """What the chunk loop computed."""
+
+    frames: dict
+    computed: int = 0
+    loop_s: float = 0.0
+    first_chunk_s: float | None = None
+    first_n: int = 0
+    executor: object = None
+
+
+def _chunk_size(chunk: int | None, plan: Plan) -> int:
+    chunk = int(chunk or plan.study.chunk)
+    if chunk < 1:
+        raise InputError(f"--chunk: {chunk} is out of range; allowed: >= 1")
+    return min(chunk, len(plan.table))   # no chunk larger than the study (results do not depend on it)
+
+
+def _rows(N: int, chunk: int, j: int) -> int:
+    lo, hi = chunk_bounds(N, chunk, j)
+    return hi - lo
+
+
+def _start_run_dir(rd: RunDir, plan: Plan, chunk: int, runner: ChunkRunner, n_chunks: int,
+                   stored: dict, started: str) -> tuple[list[int], dict]:
+    """Remove stale temporaries, find the missing chunks, write meta.json as "running"."""
+    N = len(plan.table)
+    rd.remove_temporaries()
+    todo = [j for j in range(n_chunks) if not rd.chunk_complete(j, _rows(N, chunk, j))]
+    meta = {**_base_meta(plan, chunk, runner, n_chunks), "status": "running",
+            "created": stored.get("created", started),
+            "invocations": list(stored.get("invocations", []))}
+    rd.write_meta(meta)
+    return todo, meta
+
+
+def _compute(plan: Plan, runner: ChunkRunner, chunk: int, todo: list[int], done: int,
+             rd: RunDir | None, scheduler, progress) -> _Loop:
+    """Compute chunks ``todo`` (locally or on the cluster), storing each as it arrives."""
+    N = len(plan.table)
+    loop = _Loop(frames={})
+    t_loop = time.perf_counter()
+    if scheduler is not None:
+        chunks = loop.executor = dask_runner.DaskChunks(scheduler, plan, chunk, todo)
+    else:
+        chunks = ((j, compute_chunk(plan, runner, chunk, j)) for j in todo)
+    t0 = time.perf_counter()
+    for j, df in chunks:
+        if loop.first_chunk_s is None:
+            loop.first_chunk_s, loop.first_n = time.perf_counter() - t0, len(df)
+        if rd is not None:
+            rd.write_chunk(j, df)
+        else:
+            loop.frames[j] = df
+        loop.computed += len(df)
+        done += len(df)
+        if progress is not None:
+            el = time.perf_counter() - t_loop
+            rate = loop.computed / el if el > 0 else math.inf
+            progress(Progress(done, N, el, rate, (N - done) / rate if rate > 0 else math.inf))
+    loop.loop_s = time.perf_counter() - t_loop
+    return loop
+
+
+def _invocation(clock: _Clock, loop: _Loop, n_todo: int, runner: ChunkRunner, steps: int) -> dict:
+    """This invocation's record in meta.json (timings, rates, compiles)."""
+    computed, loop_s, first_n, first_s = loop.computed, loop.loop_s, loop.first_n, loop.first_chunk_s
+    rated = loop_s > 0 and computed
+    inv = {"started": clock.started, "wall_time_s": time.perf_counter() - clock.t_start,
+           "chunks_computed": n_todo, "engagements_computed": computed, "compute_s": loop_s,
+           "first_chunk_s": first_s,
+           "engagements_per_s": computed / loop_s if rated else None,
+           "engagement_steps_per_s": computed * steps / loop_s if rated else None,
+           # the same rate without the first chunk (which includes the compilation)
+           "engagement_steps_per_s_after_first": (
+               (computed - first_n) * steps / (loop_s - first_s)
+               if first_n and computed > first_n and loop_s > first_s else None),
+           "compiles": runner.compiles, "n_devices": runner.n_devices,
+           # CPU seconds of this process (all threads) and the 1-min load average at the
+           # start and end: a shared machine inflates wall time, not CPU time
+           "cpu_time_s": time.process_time() - clock.cpu_start, "load_avg_start": clock.load_start,
+           "load_avg_end": _load_avg()}
+    if loop.executor is not None:
+        inv["executor"] = loop.executor.description()
+    return inv
+
+
+def _finish_run_dir(rd: RunDir, meta: dict, inv: dict, results: pd.DataFrame) -> None:
+    rd.write_results(results)      # before attrs: pandas would store them
+    meta["invocations"] = meta["invocations"] + [inv]
+    meta.update(status="complete", wall_time_s=sum(r["wall_time_s"] for r in meta["invocations"]),
+                engagements_per_s=inv["engagements_per_s"],
+                engagement_steps_per_s=inv["engagement_steps_per_s"],
+                compiles=inv["compiles"], summary=summarize(results))
+    rd.write_meta(meta)
+
+
+def run_plan(plan: Plan, out=None, chunk: int | None = None, resume: bool = False,
+             progress: Callable[[Progress], None] | None = None, devices=None,
+             scheduler=None) -> pd.DataFrame:
+    """Run an expanded study; returns the results table (one row per engagement, id order).
+
+    Args:
+        out: run directory (None: in memory only, no files, no resume).
+        chunk: engagements per chunk (default: the study's ``chunk``, or the
+            interrupted run's when resuming).
+        resume: continue an interrupted run in ``out``, computing only the
+            chunks whose files are missing.
+        progress: called after every chunk.
+        devices: devices to split each chunk over (default all local devices;
+            an int n: the first n).
+        scheduler: a Dask distributed scheduler address (``tcp://HOST:PORT``)
+            or ``distributed.Client``: one task per missing chunk on the
+            cluster's workers (:mod:`jaxguide.study.dask_runner`); the chunk tables
+            come back and are written here exactly as in a local run.
+    """
+    clock = _Clock.start()
+    N = len(plan.table)
+    rd = RunDir(out) if out is not None else None
+    stored: dict = {}
+    if rd is not None:
+        chunk, stored = open_run_dir(rd, plan, chunk, resume)
+    chunk = _chunk_size(chunk, plan)
+    n_chunks = -(-N // chunk)
+    runner = ChunkRunner(plan.config, plan.study.seed, devices)
+    if rd is not None:
+        todo, meta = _start_run_dir(rd, plan, chunk, runner, n_chunks, stored, clock.started)
+    else:
+        todo, meta = list(range(n_chunks)), {}
+    done = N - sum(_rows(N, chunk, j) for j in todo)
+    loop = _compute(plan, runner, chunk, todo, done, rd, scheduler, progress)
+    if rd is not None:
+        results = rd.read_chunks(n_chunks)
+    else:
+        results = pd.concat([loop.frames[j] for j in range(n_chunks)], ignore_index=True)
+    if not np.array_equal(results["id"].to_numpy(), np.arange(N)):
+        raise RuntimeError("sweep: merged chunks do not cover ids 0..N-1 exactly")
+    inv = _invocation(clock, loop, len(todo), runner, plan.config.n_steps)
+    if rd is not None:
+        _finish_run_dir(rd, meta, inv, results)
+    results.attrs["grid_columns"] = plan.grid_columns
+    results.attrs["run"] = inv
+    return results
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def summarize(df: pd.DataFrame) -> dict:
+    """Headline numbers of a results table.
+
+    ``violations`` are the failures (:func:`jaxguide.model.metrics.failed`)
+    whose state stayed finite; ``nonfinite`` the others.
+    """
+    n = len(df)
+    status = df["status"].astype(str)
+    nonfinite = (status == "nonfinite").to_numpy()
+    viol = int((failed(df) & ~nonfinite).sum())
+    nonf = int(nonfinite.sum())
+    finite = df[~nonfinite]
+    worst_id = worst = None
+    margins = finite["margin_min"].to_numpy(dtype=float)
+    if np.isfinite(margins).any():
+        i = int(np.nanargmin(margins))
+        worst, worst_id = float(margins[i]), int(finite["id"].iloc[i])
+    applicable = df["ss_bound_corrected"].notna() & (status != "nonfinite")
+    tight = df["k2_condition_met_tight"].astype(bool)
+    frac = lambda s: float(s.mean()) if len(s) else math.nan  # noqa: E731
+    return {
+        "engagements": n, "violations": viol, "violation_rate": viol / n if n else math.nan,
+        "nonfinite": nonf, "worst_margin_min": worst, "worst_margin_id": worst_id,
+        "ss_bound_holds": frac(df["ss_bound_holds"].astype(bool)),
+        "ss_bound_corrected_holds": frac(df["ss_bound_corrected_holds"].astype(bool)),
+        "ss_bound_corrected_applicable": int(applicable.sum()),
+        "ss_bound_corrected_holds_applicable": frac(df.loc[applicable, "ss_bound_corrected_holds"].astype(bool)),
+        "k2_condition_met_tight": int(tight.sum()),
+        "ss_bound_holds_k2_tight": frac(df.loc[tight, "ss_bound_holds"].astype(bool)),
+        "ss_bound_corrected_holds_k2_tight": frac(df.loc[tight, "ss_bound_corrected_holds"].astype(bool)),
+    }
+
+
+def format_summary(s: dict) -> str:
+    pct = lambda x: "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"  # noqa: E731
+    worst = ("n/a" if s["worst_margin_min"] is None
+             else f"{s['worst_margin_min']:.4g} m (id {s['worst_margin_id']})")
+    return "\n".join([
+        f"engagements:        {s['engagements']}",
+        f"violations:         {s['violations']} ({pct(s['violation_rate'])})",
+        f"nonfinite:          {s['nonfinite']}",
+        f"worst margin_min:   {worst}",
+        f"ss bound (printed)   holds: {pct(s['ss_bound_holds'])} of all; "
+        f"{pct(s['ss_bound_holds_k2_tight'])} where K2 > sup|Delta| ({s['k2_condition_met_tight']})",
+        f"ss bound (corrected) holds: {pct(s['ss_bound_corrected_holds'])} of all; "
+        f"{pct(s['ss_bound_corrected_holds_applicable'])} where derived "
+        f"({s['ss_bound_corrected_applicable']})",
+    ])
