@@ -2,6 +2,8 @@
 
     python -m benchmarks.guidance_rate            # both tables (~2-4 min on CPU)
     python -m benchmarks.guidance_rate --only sitl      # or: --only sensors, --only sweep
+    python -m benchmarks.guidance_rate --only conventions [--scenarios CVT] [--holds inertial]
+    python -m benchmarks.guidance_rate --only orbit     # ε deviation against orbit height
 
 1. P-SITL-like: ST, CVT, MT on the quadrotor plant (jaxguide.sim.hifi) at
    20 Hz ZOH guidance, phi = 0.5 m/s, a_lat_max = g tan(45°); ε range, the
@@ -13,7 +15,12 @@
    {0.01, 0.02, 0.05, 0.1, 0.2} s, 100 s, dt = 0.01 s.  "ok" = no violation,
    finite, and converged: |ε| < 1 m from some time t_conv to the end.
 
-Writes benchmarks/results/guidance_rate_{sitl,sweep}.csv and prints
+3. Conventions (issue 15): ``studies/guidance_rate_conventions.toml`` once per scenario ×
+   hold convention (static settings); per cell the exact interval on the failure rate
+   (:func:`jaxguide.analysis.cells.cell_table`) and the median ε_ss; writes
+   guidance_rate_conventions.csv.
+
+Writes benchmarks/results/guidance_rate_{sitl,sweep,conventions}.csv and prints
 markdown tables.
 """
 
@@ -22,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+import tomllib
 from pathlib import Path
 
 import jax
@@ -29,7 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from jaxguide.analysis.cells import cell_table
 from jaxguide.model import scenarios
+from jaxguide.study import parse, runner, table
 from jaxguide.sim import simulate as integrate
 from jaxguide.sim.sitl import sitl_scenario
 from jaxguide.model.params import Gains, Limits, PlantSpec, SimConfig
@@ -225,9 +235,73 @@ def md(df, index=False) -> str:
     return "\n".join(lines)
 
 
+def orbit_phase(n=16, jitter_deg=0.5, t_late=50.0):
+    """Where in the orbit ε deviates: the P-SITL cases (20 Hz, inertial hold, PX4 defaults), an
+    ensemble of n runs with the initial heading jittered ±jitter_deg.  Per run, after t_late:
+    the pursuer's height above the target h = z_P − z_T, normalized to [−1, 1] over its range;
+    mean |ε − ε̄| at the bottom (ĥ < −0.6), mid-height (|ĥ| < 0.2) and top (ĥ > 0.6), pooled over
+    the ensemble and every orbit of the window.  An orbit whose height range is below 0.5 m
+    (ST: horizontal) has no top and bottom (NaN)."""
+    rng = np.random.default_rng(15)
+    rows = []
+    for name in scenarios.SCENARIOS:
+        plist = [sitl_scenario(name, dt=DT) for _ in range(n)]
+        plist = [dataclasses.replace(p, init=dataclasses.replace(
+            p.init, chi_P0=p.init.chi_P0 + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg))))
+            for p in plist]
+        m, traj = run(plist, "quadrotor")
+        t = traj["t"][0]
+        late = t > t_late
+        eps = eps_series(traj, [float(p.bounds.r_d) for p in plist])[:, late]
+        h = (traj["p_P"][:, :, 2] - traj["p_T"][:, :, 2])[:, late]
+        span = h.max(axis=1) - h.min(axis=1)
+        hn = (h - h.min(axis=1, keepdims=True)) / np.maximum(span, 1e-9)[:, None] * 2 - 1
+        dev = np.abs(eps - eps.mean(axis=1, keepdims=True))
+        flat = bool(np.median(span) < 0.5)
+        pick = (lambda mask: float("nan") if flat else float(dev[mask].mean()))
+        rows.append(dict(scenario=name, runs=n, height_range_m=float(np.median(span)),
+                         z_period_s=dominant_period(t[late], h[0]),
+                         dev_bottom=pick(hn < -0.6), dev_mid=pick(np.abs(hn) < 0.2),
+                         dev_top=pick(hn > 0.6), dev_all=float(dev.mean()),
+                         in_safe_set=int((~m["violated"] & ~m["nonfinite"]).sum())))
+    return pd.DataFrame(rows)
+
+
+CONVENTIONS = Path(__file__).resolve().parents[1] / "studies" / "guidance_rate_conventions.toml"
+CONVENTION_AXES = ["guidance_dt", "phi", "att_p", "att_rate_max"]
+
+
+def conventions(scenarios_=("ST", "CVT", "MT"), holds=("inertial", "turning", "body"),
+                samples=None):
+    """The conventions study per scenario × hold: one row per cell with n, failures k, the
+    exact two-sided 95 % interval, the median ε_ss and the median final |ε|."""
+    raw0 = tomllib.loads(CONVENTIONS.read_text())
+    out = []
+    for sc in scenarios_:
+        for hold in holds:
+            raw = {**raw0, "sim": {**raw0["sim"], "hold": hold}, "base": {**raw0["base"], "scenario": sc}}
+            if samples:
+                raw["samples"] = samples
+            t0 = time.perf_counter()
+            df = runner.run_plan(table.expand(parse.parse_study(raw, raw0["name"])))
+            df["abs_eps_final"] = df["eps_final"].abs()
+            cells = cell_table(df, by=CONVENTION_AXES,
+                               extra={"eps_final_abs_med": lambda d: float(d["abs_eps_final"].median())})
+            cells.insert(0, "hold", hold)
+            cells.insert(0, "scenario", sc)
+            out.append(cells[["scenario", "hold", *CONVENTION_AXES, "n", "k", "ci_lo", "ci_hi",
+                              "eps_ss_median", "eps_final_abs_med"]])
+            print(f"conventions: {sc} {hold}: {len(df)} engagements, "
+                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+    return pd.concat(out, ignore_index=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--only", choices=("sitl", "sensors", "sweep"))
+    ap.add_argument("--only", choices=("sitl", "sensors", "sweep", "conventions", "orbit"))
+    ap.add_argument("--scenarios", default="ST,CVT,MT")
+    ap.add_argument("--holds", default="inertial,turning,body")
+    ap.add_argument("--samples", type=int, default=None)
     a = ap.parse_args(argv)
     OUT.mkdir(exist_ok=True)
     pd.set_option("display.width", 200)
@@ -249,6 +323,14 @@ def main(argv=None):
         piv = d.pivot_table(index=["plant", "setting"], columns="guidance_dt", values="ok",
                             aggfunc="sum", sort=False)
         print("\nscenarios ok (of 3):\n" + md(piv, index=True))
+    if a.only == "orbit":
+        o = orbit_phase()
+        o.to_csv(OUT / "guidance_rate_orbit_phase.csv", index=False)
+        print(md(o))
+    if a.only == "conventions":
+        c = conventions(a.scenarios.split(","), a.holds.split(","), a.samples)
+        c.to_csv(OUT / "guidance_rate_conventions.csv", index=False)
+        print(md(c))
 
 
 if __name__ == "__main__":

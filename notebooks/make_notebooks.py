@@ -22,7 +22,13 @@ HERE = Path(__file__).resolve().parent
 SETUP = '''\
 %matplotlib inline
 import os
+import warnings
 from pathlib import Path
+
+from tqdm.auto import tqdm
+
+# warnings as one plain line, as the command line prints them (no source path)
+warnings.formatwarning = lambda msg, cat, *a, **k: f"jaxguide: warning: {{msg}}\\n"
 
 QUICK = os.environ.get("JAXGUIDE_NB_QUICK", "") not in ("", "0")   # reduced sizes (tests)
 OUT = Path(os.environ.get("JAXGUIDE_NB_OUT", "runs")) / "{name}"
@@ -261,7 +267,12 @@ study = {
         "V_P0": {"dist": "uniform", "low": 6.0, "high": 10.0},
     },
 }
-df = api.run_study(study, out=None)
+with tqdm(desc="sweep", unit=" eng") as bar:        # tqdm.auto: a widget in Jupyter
+    def progress(p):                                  # a jaxguide.study.runner.Progress per chunk
+        bar.total = p.total
+        bar.set_description("sweep (compiling…)" if p.phase == "compiling" else "sweep")
+        bar.update(p.done - bar.n)
+    df = api.run_study(study, out=None, progress=progress)
 print(len(df), "engagements;", df.status.value_counts().to_dict())'''),
     ("md", """\
 One row per engagement.  `status` is `ok`, `violated` (ε left (−a, b)) or `nonfinite`; the
@@ -271,6 +282,13 @@ axes = ["grid.K1", "grid.K2"]
 cells = cell_stats.attach_axes(cell_stats.cell_table(df), df, axes)
 cells[["cell", *axes, "n", "k", "p_hat", "ci_lo", "ci_hi", "upper", "margin_worst",
        "eps_ss_median", "eps_ss_p95", "effort_median"]].round(4)'''),
+    ("md", """\
+The same per-cell view as an `xarray.Dataset` (`api.grid_dataset`): the grid axes K1 and K2
+are its dimensions, so a map is one call."""),
+    ("code", '''\
+ds = api.grid_dataset(df)
+display(ds[["failure_rate", "failure_rate_ucb95", "worst_margin_min"]])
+ds.failure_rate.plot(cmap="Reds", vmin=0.0)'''),
     ("md", "## Heatmaps"),
     ("code", '''\
 report_plots.plot_violation_grid(cells, axes, path=OUT / "violation.png")'''),
@@ -300,7 +318,10 @@ front = cells[cells.pareto].sort_values(["upper", "margin_worst"], ascending=[Tr
 display(front[["cell", *axes, "n", "k", "upper", "margin_worst", "effort_median"]].round(4))
 safe = front[front.k == 0]
 choice = (safe if len(safe) else front).iloc[0]
-print(f"chosen: K1 = {choice['grid.K1']:g}, K2 = {choice['grid.K2']:g} "
+# a cell that failed is never recommended: without a failure-free cell, the least bad is shown
+print("recommended" if len(safe) else "no recommendation (every Pareto cell failed); least bad",
+      end=": ")
+print(f"K1 = {choice['grid.K1']:g}, K2 = {choice['grid.K2']:g} "
       f"({int(choice.k)}/{int(choice.n)} failures, upper bound {choice.upper:.3g})")
 report_plots.plot_pareto(cells, "upper", "margin_worst", mask=cells.pareto.to_numpy(),
                          x_label="violation upper bound (95 %)", y_label="worst margin (m)")'''),
@@ -314,6 +335,34 @@ s = cell_stats.aggregate(hold)            # the report's statistics of one group
 print(f"hold-out: {s['k']}/{s['n']} failures, 95 % CI [{s['ci_lo']:.3g}, {s['ci_hi']:.3g}], "
       f"one-sided upper {s['upper']:.3g}")
 print(f"zero-failure samples needed to certify p < 1e-3 at 95 %: {stats.samples_to_certify(1e-3)}")'''),
+    ("md", """\
+## Certification of the tuned gains on fresh samples
+
+**Selection effect.**  The gains above were picked as the best of the grid's cells *on the
+same samples that rate them*: the smallest of many noisy failure estimates is biased low (the
+winner's curse), so the chosen cell's in-sample bound is optimistic, and so is a hold-out
+that was looked at before deciding.  A claim about the chosen gains needs engagements the
+choice never saw.  `jaxguide.analysis.certify.run_certification` (the `jaxguide certify`
+command) draws them: batch b uses a seed hashed from (seed, b), independent of the sweep's
+and the hold-out's draws, and it stops as soon as an anytime-valid confidence sequence for p
+lies below the target (certified) or above it (refuted).  The verdict is about the gains as
+chosen, and the choice cannot bias it: it was made from other samples."""),
+    ("code", '''\
+import shutil
+
+from jaxguide.analysis import certify
+
+cert_dir = OUT / "certify"
+shutil.rmtree(cert_dir, ignore_errors=True)           # a fresh certification each run
+target_p = 0.05 if QUICK else 0.01
+cert = certify.run_certification(
+    study, cert_dir, target_p=target_p, confidence=0.95,
+    max_samples=300 if QUICK else 3000, batch=100 if QUICK else 500,
+    values={"K1": float(choice["grid.K1"]), "K2": float(choice["grid.K2"])})
+print(f"{cert['verdict']}: {cert['k']} failures in {cert['n']} fresh engagements, "
+      f"95 % confidence sequence [{cert['lower']:.3g}, {cert['upper']:.3g}] vs target {target_p:g}")
+print(f"fixed-size zero-failure rule for the same claim: {cert['fixed_rule_n']} engagements")
+print("certificate:", cert_dir / certify.CERTIFICATE_FILE, "and", cert_dir / certify.HTML_FILE)'''),
 ]
 
 # --------------------------------------------------------------------------- 03
@@ -341,7 +390,6 @@ from jaxguide.analysis import distribution_plots
 from jaxguide.analysis import plots
 from jaxguide.analysis import report
 from jaxguide.analysis import resimulate
-from jaxguide.analysis import stats
 from jaxguide.model.metrics import failed
 
 study = {
@@ -349,6 +397,7 @@ study = {
     "seed": 3,
     "samples": 48 if QUICK else 2000,
     "sampler": "lhs",
+    "replicates": 4,           # 4 independent Latin hypercubes: a valid interval (below)
     "chunk": 64 if QUICK else 512,
     "sim": {"tf": 10.0 if QUICK else 100.0, "dt": 0.01},
     "base": {"scenario": "MT", "plant": "uncertain"},
@@ -369,18 +418,21 @@ run_dir = OUT / "run"
 shutil.rmtree(run_dir, ignore_errors=True)       # a fresh run each time
 df = api.run_study(study, out=run_dir)
 print(len(df), "engagements ->", run_dir)'''),
-    ("md", "## Violation probability with exact intervals"),
+    ("md", """\
+## Violation probability, with the interval valid for the design
+
+Latin-hypercube points are not independent draws, so Clopper–Pearson and the zero-failure
+certification do not apply; the study draws 4 independent Latin hypercubes (`replicates`)
+and the interval comes from the 4 replicate estimates (`method` says which one was used)."""),
     ("code", '''\
 k, n = int(failed(df).sum()), len(df)      # failure: violated or non-finite
-s = stats.proportion_summary(k, n)
+s = cell_stats.interval(df, design=df.attrs["design"])
 n_violated, n_nonfinite = cell_stats.status_counts(df)
 print(f"failures: {k}/{n} (violated {n_violated}, non-finite {n_nonfinite})")
-print(f"two-sided 95 % Clopper-Pearson interval: [{s['ci_lo']:.4g}, {s['ci_hi']:.4g}]")
-print(f"one-sided 95 % upper bound: {s['upper']:.4g}")
-if k == 0:
-    print(f"  = 1 - 0.05^(1/n) = {stats.upper_bound_zero(n):.4g}; rule of three 3/n = {stats.rule_of_three(n):.4g}")
-for p in (1e-2, 1e-3, 1e-4):
-    print(f"zero-failure samples to certify p < {p:g} at 95 %: {stats.samples_to_certify(p)}")'''),
+print(f"method: {s['method']}; two-sided 95 % interval: [{s['ci_lo']:.4g}, {s['ci_hi']:.4g}]; "
+      f"one-sided 95 % upper bound: {s['upper']:.4g}")
+print(s["interval_note"])
+print("zero-failure certification:", "valid" if s["certifiable"] else "not claimed (not i.i.d.)")'''),
     ("md", "## Distributions"),
     ("code", '''\
 distribution_plots.plot_eps_ecdf(df)'''),

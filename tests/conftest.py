@@ -17,7 +17,13 @@ product is the default float dtype, which is what is intended.
 
 from __future__ import annotations
 
-import jax
+import os
+
+# The CLI's persistent compilation cache stays out of the user's ~/.cache during tests
+# (tests/test_speed_paths.py turns it on in a temporary directory).
+os.environ.setdefault("JAXGUIDE_COMPILE_CACHE", "0")
+
+import jax  # noqa: E402
 import numpy as np
 import pytest
 

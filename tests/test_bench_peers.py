@@ -49,7 +49,9 @@ def _deterministic_batch():
 
 
 def _jaxguide(keys, params, n_steps, random_inputs):
-    m, _ = integrate.simulate_batch(keys, params, SimConfig(dt=0.01, n_steps=n_steps,
+    # The peers re-express a held body-frame command in each step's axes: jaxguide's
+    # hold="body".  With the workload's one-step guidance period every hold coincides.
+    m, _ = integrate.simulate_batch(keys, params, SimConfig(dt=0.01, n_steps=n_steps, hold="body",
                                                             random_inputs=random_inputs))
     return {k: np.asarray(v) for k, v in m.items()}
 

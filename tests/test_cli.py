@@ -123,7 +123,7 @@ def test_reproduce_both_laws(tmp_path, capsys):
     rc = cli.main(["reproduce", "--tf", "5", "--out", str(tmp_path)])
     assert rc == 0
     if before is not None:
-        assert size() - before <= 2  # one compiled function per law
+        assert size() - before <= 4  # per law: the metrics-only program and the trajectory recorder
     csv = pd.read_csv(tmp_path / "summary.csv")
     assert len(csv) == 12
     assert list(csv.columns[:3]) == ["law", "scenario", "plant"]
@@ -369,6 +369,6 @@ def test_help_does_not_import_jax():
 def test_every_command_has_its_module():
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    assert list(sub.choices) == ["simulate", "reproduce", "sweep", "rerun", "report", "bench",
-                                 "falsify"]
+    assert list(sub.choices)[:7] == ["simulate", "reproduce", "sweep", "rerun", "report",
+                                     "bench", "falsify"]   # later commands follow these
     assert [m.rsplit(".", 1)[1] for m in cli.COMMAND_MODULES] == list(sub.choices)

@@ -82,7 +82,7 @@ def test_profile_gradients_finite(x64, phi):
     """Gradients are finite with the exact sign (phi = 0) and the boundary layer."""
     p, c = _setup(phi=phi)
     th = jnp.asarray(np.random.default_rng(1).normal(size=(2, K, 3)))
-    soft, exact, g = W.soft_margin_and_grad(th, p, c)
+    soft, exact, _, g = W.soft_margin_and_grad(th, p, c)
     assert np.all(np.isfinite(np.asarray(g)))
     assert np.all(np.isfinite(np.asarray(soft))) and np.all(np.isfinite(np.asarray(exact)))
     assert np.abs(np.asarray(g)).max() > 0
@@ -92,7 +92,7 @@ def test_profile_gradient_matches_fd(x64):
     """∂ρ_T/∂θ agrees with central differences where the law is smooth (phi > 0, float64)."""
     p, c = _setup(phi=1.0)
     th = jnp.asarray(np.random.default_rng(2).normal(size=(2, K, 3)) * 0.5)
-    _, _, g = W.soft_margin_and_grad(th, p, c)
+    _, _, _, g = W.soft_margin_and_grad(th, p, c)
     h = 1e-5
     idx = [(0, 0, 0), (0, 1, 1), (0, 2, 2), (0, 3, 1)]
     pert = np.zeros((2 * len(idx), K, 3))

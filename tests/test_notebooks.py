@@ -13,9 +13,12 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
@@ -86,11 +89,47 @@ def test_notebooks_match_their_generator(tmp_path):
 
 
 @pytest.mark.parametrize("name", NOTEBOOKS)
+def test_notebooks_cite_only_what_is_in_the_repository(name):
+    """Every repository path a notebook names exists; no absolute path outside it."""
+    text = "\n".join(c.source for c in nbformat.read(NB_DIR / name, as_version=4).cells)
+    cited = set(re.findall(r"(?<![\w/])((?:docs|studies|notebooks|benchmarks|jaxguide|tests)"
+                           r"/[\w./-]*\w)", text))
+    for path in cited:
+        assert (ROOT / path).exists(), f"{name} cites {path}, which is not in the repository"
+    assert not re.search(r"(?<![\w.])/(?:work|tmp|home|root|Users)/", text), name
+
+
+def test_grid_dataset_has_the_grid_axes_as_dimensions():
+    """api.grid_dataset (notebook 02's ds.failure_rate.plot()) is grid_view, labelled."""
+    from jaxguide import api
+
+    rng = np.random.default_rng(0)
+    K1, K2 = np.meshgrid([0.002, 0.011], [1.0, 6.0, 30.0], indexing="ij")
+    n = 5
+    df = pd.DataFrame({"id": np.arange(6 * n), "cell": np.repeat(np.arange(6), n),
+                       "grid.K1": np.repeat(K1.ravel(), n), "grid.K2": np.repeat(K2.ravel(), n),
+                       "violated": rng.random(6 * n) < 0.3, "nonfinite": False,
+                       "margin_min": rng.normal(1, 1, 6 * n), "eps_ss": 0.1, "effort": 1.0,
+                       "a": 5.0, "b": 15.0, "ss_bound_holds": True,
+                       "ss_bound_corrected_holds": True})
+    df["status"] = np.where(df.violated, "violated", "ok")
+    view, ds = api.grid_view(df), api.grid_dataset(df)
+    assert ds.failure_rate.dims == ("K1", "K2") and ds.sizes == {"K1": 2, "K2": 3}
+    for _, row in view.iterrows():
+        cell = ds.sel(K1=row.K1, K2=row.K2)
+        assert float(cell.failure_rate) == row.failure_rate and int(cell.n) == row.n
+
+
+@pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_runs_quick(name, kernel_env, tmp_path):
     nb = _execute(name, tmp_path, quick=True)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if o.output_type == "error"]
     assert not errors
+    # no raw warning (a source path and the warning class) in any output
+    streams = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
+                      for o in c.outputs if o.output_type == "stream")
+    assert not re.search(r"\.py:\d+: \w*Warning", streams), streams[:500]
     assert any(o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
                for c in nb.cells if c.cell_type == "code" for o in c.outputs), "no figure shown"
     out = tmp_path / "out"

@@ -2,10 +2,11 @@
 
 Tolerances (stated with each test):
 * lagged plant with tau = 0 vs the kinematic plant (ST, 10 s, phi = 0.5):
-  epsilon metrics within 1e-3 m, v_err within 1e-3 m/s (only rounding of the
-  lag update differs).
-* ideal quadrotor (att_wn = inf, no drag, thrust/tilt effectively unlimited,
-  commands limited below 0.9 g so the thrust floor never acts) vs kinematic: epsilon metrics within 0.05 m, v_err within 0.02 m/s (the
+  epsilon metrics within 1e-3 m, v_err within 1e-3 m/s (the vector lag's
+  decomposition into a^r and a lateral vector only rounds differently); the
+  component lag (SimConfig.lag = "component") with tau = 0 likewise.
+* ideal quadrotor (att_p = inf, no drag, thrust/tilt effectively unlimited, no thrust
+  floor, no tilt decoupling, commands limited below 0.9 g) vs kinematic: epsilon metrics within 0.05 m, v_err within 0.02 m/s (the
   quadrotor holds its inertial thrust vector over a step, the kinematic plant
   re-projects the held body command at every RK stage: an O(dt) difference).
 * lag step response: the exact discretization matches 1 - exp(-t/tau) to 1e-6.
@@ -50,10 +51,26 @@ def kin():
     return run(base(), SimConfig.from_duration(10.0, 0.01))
 
 
-def test_lagged_zero_tau_is_kinematic(kin):
-    m = run(base(PlantSpec.make(tau=0.0)), SimConfig.from_duration(10.0, 0.01, plant="lagged"))
+@pytest.mark.parametrize("lag", ["vector", "component"])
+def test_lagged_zero_tau_is_kinematic(kin, lag):
+    m = run(base(PlantSpec.make(tau=0.0)), SimConfig.from_duration(10.0, 0.01, plant="lagged",
+                                                                   lag=lag))
     close(m, kin, 1e-3, 1e-3)
     assert not m["violated"]
+
+
+def test_vector_lag_rotates_with_the_command_and_limits_jerk():
+    """The vector lag's state follows a command that turns at constant magnitude without
+    shrinking across channels, and its change per step never exceeds jerk_max · dt."""
+    tau, dt = 0.1, 0.01
+    a = jnp.zeros(3)
+    for k in range(400):
+        c = 5.0 * jnp.asarray([np.cos(0.5 * k * dt), np.sin(0.5 * k * dt), 0.0])
+        a, _ = plants_hifi.lag_update_vector(a, c, tau, jnp.inf, dt)
+    # a first-order lag of a phasor: |a| = |c| / sqrt(1 + (w tau)^2) (up to discretization)
+    np.testing.assert_allclose(float(jnp.linalg.norm(a)), 5.0 / np.sqrt(1 + 0.05 ** 2), rtol=2e-3)
+    a1, _ = plants_hifi.lag_update_vector(jnp.zeros(3), jnp.asarray([30.0, 40.0, 0.0]), 0.0, 100.0, dt)
+    np.testing.assert_allclose(np.asarray(a1), [0.6, 0.8, 0.0], rtol=1e-6)
 
 
 def test_ideal_quadrotor_is_kinematic():
@@ -61,7 +78,8 @@ def test_ideal_quadrotor_is_kinematic():
     down harder than gravity pulls), so only the idealized limits remain."""
     lim = Limits.make(a_lat_max=8.0, a_r_max=0.5)
     kin = run(base(limits=lim), SimConfig.from_duration(10.0, 0.01))
-    spec = PlantSpec.make(att_wn=np.inf, drag=0.0, thrust_weight=1e4, tilt_max=np.pi / 2 - 1e-6)
+    spec = PlantSpec.make(att_p=np.inf, drag=0.0, thrust_weight=1e4, tilt_max=np.pi / 2 - 1e-6,
+                          thr_min=0.0, acc_decouple=0.0)
     m = run(base(spec, limits=lim), SimConfig.from_duration(10.0, 0.01, plant="quadrotor"))
     close(m, kin, 0.05, 0.02)
 
@@ -114,7 +132,8 @@ def test_tilt_and_thrust_limits_respected():
 
 
 def test_simulated_tilt_stays_near_limit():
-    """The closed inner loop (zeta = 0.8, overshoot 1.5 %) keeps the achieved tilt near its limit."""
+    """The closed PX4 attitude loop (poles 8.2 and 31.8 rad/s, no overshoot) keeps the achieved
+    tilt near its limit."""
     spec = PlantSpec.make(tilt_max=np.deg2rad(35.0))
     p = sitl_scenario("CVT", spec=spec)
     cfg = SimConfig.from_duration(10.0, 0.01, plant="quadrotor")

@@ -14,6 +14,7 @@ import base64
 import io
 import json
 import math
+import re
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -152,6 +153,10 @@ def test_summary_json_numbers(built, run_dir):
     n, k = len(df), int((df["status"] != "ok").sum())
     o = js["overall"]
     assert (o["n"], o["k"]) == (n, k) == (36, k)
+    # i.i.d. study: every interval names its method, exact Clopper-Pearson, certifiable
+    assert o["method"] == "clopper-pearson" and o["certifiable"] is True
+    assert js["certification"]["certifiable"] is True
+    assert set(pd.DataFrame(js["cells"])["method"]) == {"clopper-pearson"}
     assert o["ci_lo"] == pytest.approx(stats.clopper_pearson(k, n)[0])
     assert o["upper"] == pytest.approx(stats.upper_bound(k, n))
     assert js["certification"]["zero_failure_samples"] == 2995
@@ -231,7 +236,7 @@ def test_gain_sensitivities_section(built):
     assert [r["parameter"] for r in js["table"]] == list(table["parameter"])
     md = (out / "report.md").read_text()
     sec = md.split("Gain sensitivities", 1)[1]
-    assert "| parameter |" in sec and "chattering" in sec and "docs/differentiation.md" in sec
+    assert re.search(r"\| parameter +\|", sec) and "chattering" in sec and "docs/differentiation.md" in sec
     assert "FD check" in (out / "report.html").read_text()
 
 
@@ -485,7 +490,7 @@ def test_doc_renders_markdown_and_html(tmp_path):
     doc.figure("f", fig, "cap")
     md, htm = doc.write(tmp_path, tmp_path / "figures")
     m, h = md.read_text(), htm.read_text()
-    assert "![cap](figures/f.png)" in m and "| a | b | c |" in m and "−∞" in m
+    assert "![cap](figures/f.png)" in m and re.search(r"\| a +\| b +\| c +\|", m) and "−∞" in m
     assert "<code>code</code>" in h and "<b>bold</b>" in h and "&lt;tag&gt;" in h
     assert "T &lt;x&gt;" in h
     p = _Collect()

@@ -328,7 +328,9 @@ def test_nan_state_is_flagged_not_counted_as_a_collision(what):
          base.replace(target=TargetSpec.make(sin_amp=(0.0, 1.0, 0.0), sin_omega=(0.0, np.inf, 0.0))))
     for gps in (1, 5):
         m, _ = run(p.replace(guidance_period_steps=gps), SimConfig.from_duration(1.0, 0.01))
-        assert m["nonfinite"] and _all_finite_but_t_violation(m)
+        # eps_ss is undefined (NaN, not 0): the state went non-finite before its window had a sample
+        finite = [k for k in metrics.METRIC_NAMES if k not in ("t_violation", "eps_ss")]
+        assert m["nonfinite"] and all(np.isfinite(m[k]) for k in finite) and np.isnan(m["eps_ss"])
         assert not m["violated"] and np.isnan(m["t_violation"])
         eps0 = float(base.init.r0 - base.bounds.r_d)
         np.testing.assert_allclose([m["eps_min"], m["eps_max"], m["eps_final"]], eps0, rtol=1e-6)

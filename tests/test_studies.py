@@ -273,7 +273,7 @@ def test_shipped_studies_validate(path):
     ({"base__r0": {"dist": "uniform", "low": 10, "high": 12}}, "base.r0", "belongs in [dispersion]"),
     # empty grid
     ({"grid__K2": []}, "grid.K2", "empty grid axis"),
-    ({"grid__K2": {"linspace": [1.0, 2.0, 0]}}, "grid.K2", "empty grid axis"),
+    ({"grid__K2": {"linspace": [1.0, 2.0, 0]}}, "grid.K2.linspace[2]", "out of range; allowed: 1 <= n"),
     ({"grid": {}}, "grid", "empty [grid]"),
     ({"grid__K2": {"linspace": [1.0, 2.0]}}, "grid.K2.linspace", "[lo, hi, n]"),
     ({"grid__K2": {"logspace": [0.0, 2.0, 3]}}, "grid.K2.logspace", "> 0"),

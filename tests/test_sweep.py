@@ -107,8 +107,8 @@ def test_one_compile_per_study():
 
 
 def test_run_directory_contents(run_dir):
-    assert sorted(p.name for p in (run_dir / "chunks").iterdir()) == [
-        f"chunk_{j:06d}.parquet" for j in range(4)]
+    assert sorted(p.name for p in (run_dir / "chunks").iterdir()) == sorted(
+        f"chunk_{j:06d}.{ext}" for j in range(4) for ext in ("json", "parquet"))
     meta = json.loads((run_dir / "meta.json").read_text())
     for k in ("jaxguide_version", "jax_version", "device", "seed", "chunk", "wall_time_s",
               "engagement_steps_per_s", "n_engagements", "n_chunks"):
@@ -435,7 +435,7 @@ def test_ss_bound_corrected_regimes():
 
 _TWO_DEVICE_SCRIPT = r"""
 import sys, warnings
-import jaxguide                      # the AVX pin first (already in XLA_FLAGS here)
+import jaxguide
 import jax
 from jaxguide import api
 assert jax.local_device_count() == 2, jax.devices()
@@ -454,10 +454,8 @@ def test_two_devices_bitwise_equal_one_device(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text(toml_io.dumps_toml(STUDY))
     env = dict(os.environ)
-    # append to XLA_FLAGS: keep the AVX pin jaxguide put there on import
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
-    assert "--xla_cpu_max_isa" in env["XLA_FLAGS"] or env.get("JAXGUIDE_NATIVE_ISA") \
-        or not sys.platform.startswith("linux") or os.uname().machine not in ("x86_64", "AMD64")
+    assert "xla_cpu_max_isa" not in env["XLA_FLAGS"]        # native ISA: importing jaxguide sets nothing
     r = subprocess.run([sys.executable, "-c", _TWO_DEVICE_SCRIPT, str(f), str(tmp_path / "d2"),
                         str(tmp_path / "d1")], env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-3000:]

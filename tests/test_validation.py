@@ -225,3 +225,41 @@ def test_batched_warning_covers_every_engagement():
     plist[2] = with_(plist[2], bounds=dict(V_d=1.5))
     with pytest.warns(GuaranteeWarning, match=r"^V_d:"):
         validation.validate(batch(plist), CFG)
+
+
+# ---------------------------------------------------------------- overflow-safe step counts, memory
+
+@pytest.mark.parametrize("tf,dt,match", [
+    (1e308, 0.01, "more than 10000000 steps"),
+    (100.0, 1e-300, "more than 10000000 steps"),
+    (1e5 + 1.0, 0.01, "more than 10000000 steps"),
+    (0.004, 0.01, "shorter than one step"),
+    (math.inf, 0.01, "finite number > 0"),
+    (1.0, math.nan, "finite number > 0"),
+    (1.0, -0.01, "finite number > 0"),
+])
+def test_n_steps_refuses_overflow_and_empty(tf, dt, match):
+    with pytest.raises(InputError, match=match):
+        validation.n_steps(tf, dt)
+
+
+def test_n_steps_at_the_limit():
+    assert validation.n_steps(1e5, 0.01) == validation.MAX_STEPS
+    assert validation.n_steps(0.006, 0.01) == 1
+    with pytest.raises(InputError, match=r"^tf: gives 10000001 steps"):
+        validation.validate_config(SimConfig(dt=0.01, n_steps=validation.MAX_STEPS + 1))
+
+
+@pytest.mark.parametrize("gdt", [1e308, math.inf, 0.01 * (validation.MAX_STEPS + 1)])
+def test_guidance_period_overflow_is_refused(gdt):
+    with pytest.raises(InputError, match=r"^guidance_dt: .*(more than|out of range)"):
+        validation.guidance_period_steps(gdt, 0.01)
+
+
+def test_memory_check_names_the_figures(monkeypatch):
+    monkeypatch.setattr(validation, "available_memory", lambda: 2**30)
+    validation.check_memory("--batch", 2**29, "a batch", "less")
+    with pytest.raises(InputError, match=r"^--batch: a batch needs about 2 GiB, more than the "
+                                         r"1 GiB of memory available; allowed: less$"):
+        validation.check_memory("--batch", 2**31, "a batch", "less")
+    assert validation.available_memory() is None or validation.available_memory() > 0

@@ -9,12 +9,18 @@ aggregate with :func:`cell_table`.
   the range error left the safe set (``violated``) *or* the state became
   non-finite (``nonfinite``; safety unknown, counted as a failure —
   conservative).  The count of each is kept separately.
+* **Interval** of a cell's failure probability: the one valid for the
+  sampling design (:class:`Design`, :func:`jaxguide.analysis.intervals.failure_interval`):
+  exact Clopper–Pearson for i.i.d. draws, a replicate interval (or none, with
+  the reason) for Latin-hypercube and Sobol designs; ``method`` names it.
 * **Recommendation**: the Pareto set of cells over :data:`OBJECTIVES`
-  (:func:`recommend`), ranked by :func:`rank_recommended`.
+  (:func:`recommend`), ranked by :func:`rank_recommended`; only failure-free
+  cells are recommended (:func:`ranked_recommendation`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 
@@ -22,7 +28,11 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis import stats
+from jaxguide.analysis.intervals import SAMPLERS, failure_interval
+from jaxguide.model import metrics
 from jaxguide.model.metrics import failed
+from jaxguide.sim.validation import InputError
+from jaxguide.study.designs import DESIGNS
 
 FAILURE_NOTE = ("failure = violated (ε left (−a, b)) or non-finite (state became NaN/Inf; "
                 "counted as a failure)")
@@ -35,6 +45,45 @@ OBJECTIVE_LABELS = {
 }
 
 
+@dataclasses.dataclass(frozen=True)
+class Design:
+    """How a run drew its samples: ``sampler`` (random / lhs / sobol, or a sensitivity
+    design) and ``replicates`` R, the independent randomizations of the design per cell
+    (study keys of the same names)."""
+
+    sampler: str = "random"
+    replicates: int = 1
+
+    @classmethod
+    def of(cls, study: Mapping | None, meta: Mapping | None = None) -> "Design":
+        """The design of a run from its study dict (``study.toml``), else ``meta.json``."""
+        study, meta = study or {}, meta or {}
+        sampler = study.get("sampler", meta.get("sampler", "random"))
+        R = study.get("replicates", meta.get("replicates", 1))
+        if (sampler not in SAMPLERS + DESIGNS or isinstance(R, bool) or not isinstance(R, int)
+                or R < 1):
+            raise InputError(f"study.toml: sampler = {sampler!r}, replicates = {R!r} is not a "
+                             f"sampling design; allowed: sampler in {', '.join(SAMPLERS + DESIGNS)}"
+                             ", replicates an integer >= 1")
+        return cls(sampler, R)
+
+    def replicate_ids(self, sub: pd.DataFrame) -> np.ndarray | None:
+        """Replicate of each row: R consecutive blocks of the ``sample`` index (as the
+        study draws them, :func:`jaxguide.study.table.unit_samples`); None where the
+        design is i.i.d. or the rows do not say (no ``sample`` column, R does not
+        divide the samples)."""
+        if self.sampler == "random" or self.sampler in DESIGNS or "sample" not in sub:
+            return None
+        s = sub["sample"].to_numpy(dtype=np.int64)
+        per_cell = int(s.max()) + 1 if s.size else 0
+        if per_cell % self.replicates:
+            return None
+        return s * self.replicates // max(per_cell, 1)
+
+
+IID = Design()
+
+
 def axis_name(col: str) -> str:
     """A grid axis's name from its results column (``grid.K1`` → ``K1``)."""
     return col[len("grid."):] if str(col).startswith("grid.") else str(col)
@@ -45,6 +94,13 @@ def nonfinite_mask(df: pd.DataFrame) -> pd.Series:
     if "nonfinite" not in df:
         return pd.Series(False, index=df.index)
     return df["nonfinite"].astype(bool)
+
+
+def ss_evaluated(df: pd.DataFrame) -> pd.Series:
+    """:func:`jaxguide.model.metrics.ss_evaluated` of a table, as a Series (a table without
+    a ``nonfinite`` flag counts as finite)."""
+    return pd.Series(metrics.ss_evaluated(df.assign(nonfinite=nonfinite_mask(df))),
+                     index=df.index)
 
 
 def status_counts(df: pd.DataFrame) -> tuple[int, int]:
@@ -67,10 +123,12 @@ def _q(x: pd.Series, q: float) -> float:
     return float(np.quantile(v, q)) if v.size else math.nan
 
 
-def _fraction_holds(sub: pd.DataFrame, clean: pd.DataFrame) -> dict:
-    """Fractions of the steady-state checks: the bounds among finite engagements where
-    they are defined, the K2 condition among all."""
-    out = {}
+def _fraction_holds(sub: pd.DataFrame) -> dict:
+    """Fractions of the steady-state checks: the bounds among the engagements where they
+    were evaluated (:func:`ss_evaluated`) and are defined, the K2 condition among all;
+    ``ss_not_evaluated`` counts the finite engagements with an empty ε_ss window."""
+    clean = sub[ss_evaluated(sub)]
+    out = {"ss_not_evaluated": int((~nonfinite_mask(sub)).sum() - len(clean))}
     for col, bcol, key in (("ss_bound_holds", "ss_bound_printed", "ss_printed_holds"),
                            ("ss_bound_corrected_holds", "ss_bound_corrected", "ss_corrected_holds"),
                            ("k2_condition_met", None, "k2_met")):
@@ -93,16 +151,29 @@ def _convergence(sub: pd.DataFrame) -> dict:
                 t_conv_p90=float(np.quantile(t, 0.9, method="inverted_cdf")) if t.size else math.nan)
 
 
-def aggregate(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE) -> dict:
+def interval(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
+             design: Design = IID) -> dict:
+    """The failure-probability interval of a group of engagements, valid for ``design``:
+    ``n, k, method, p_hat, ci_lo, ci_hi, upper, certifiable, interval_note`` (why an
+    interval is approximate or withheld; '' if exact), ``replicates``, ``rule_of_three``
+    (3/n, i.i.d. and k = 0 only, else NaN)."""
+    iv = failure_interval(failed(sub), design.sampler, design.replicate_ids(sub), confidence)
+    n, k = iv["n"], iv["k"]
+    return dict(n=n, k=k, method=iv["method"], p_hat=iv["p_hat"], ci_lo=iv["ci_lo"],
+                ci_hi=iv["ci_hi"], upper=iv["upper"], certifiable=iv["certifiable"],
+                interval_note=iv["reason"], replicates=iv["replicates"],
+                rule_of_three=stats.rule_of_three(n) if k == 0 and n and iv["certifiable"]
+                else math.nan)
+
+
+def aggregate(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
+              design: Design = IID) -> dict:
     """The statistics of one group of engagements (one row of :func:`cell_table`)."""
-    n, k = len(sub), int(failed(sub).sum())
-    ps = stats.proportion_summary(k, n, confidence)
+    iv = interval(sub, confidence, design)
     nonf = nonfinite_mask(sub)
     clean = sub[~nonf] if "nonfinite" in sub else sub
     nv, nf = status_counts(sub)
-    out = dict(n=n, k=k, n_violated=nv, n_nonfinite=nf,
-               p_hat=ps["p_hat"], ci_lo=ps["ci_lo"], ci_hi=ps["ci_hi"], upper=ps["upper"],
-               rule_of_three=ps["rule_of_three"],
+    out = dict(iv, n_violated=nv, n_nonfinite=nf,
                margin_worst=(-math.inf if nonf.any() else _q(sub["margin_min"], 0.0))
                if "margin_min" in sub else math.nan,
                margin_median=_q(sub["margin_min"], 0.5) if "margin_min" in sub else math.nan,
@@ -113,25 +184,30 @@ def aggregate(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE) -
     for col, key in (("ss_bound_printed", "ss_bound_printed_med"),
                      ("ss_bound_corrected", "ss_bound_corrected_med")):
         out[key] = _q(sub[col], 0.5) if col in sub else math.nan
-    out.update(_fraction_holds(sub, clean))
+    out.update(_fraction_holds(sub))
     out.update(_convergence(sub))
     return out
 
 
 def cell_table(df: pd.DataFrame, by: list[str] | None = None,
                confidence: float = stats.DEFAULT_CONFIDENCE,
-               extra: Mapping[str, Callable[[pd.DataFrame], float]] | None = None) -> pd.DataFrame:
+               extra: Mapping[str, Callable[[pd.DataFrame], float]] | None = None,
+               design: Design = IID) -> pd.DataFrame:
     """Per-cell statistics (one row per value combination of ``by``; default the ``cell`` column).
 
     Columns: the ``by`` columns (and ``cell``), ``n, k`` (failures,
-    :func:`jaxguide.model.metrics.failed`), ``n_violated, n_nonfinite``
-    (adding up to ``k``), ``p_hat, ci_lo, ci_hi`` (two-sided exact),
-    ``upper`` (one-sided exact), ``rule_of_three`` (k = 0 only),
+    :func:`jaxguide.model.metrics.failed`), ``method`` (the interval's, valid for
+    ``design``: :func:`interval`), ``p_hat, ci_lo, ci_hi`` (two-sided), ``upper``
+    (one-sided), ``certifiable``, ``interval_note``, ``replicates``,
+    ``rule_of_three`` (i.i.d., k = 0 only), ``n_violated, n_nonfinite``
+    (adding up to ``k``),
     ``margin_worst`` (−∞ if the cell has a non-finite engagement),
     ``margin_median``, ``eps_ss_median, eps_ss_p95``, ``effort_median,
     effort_p95`` (over finite engagements), ``ss_bound_printed_med, ss_bound_corrected_med``,
     ``ss_printed_holds, ss_corrected_holds`` (fractions among finite
-    engagements where the bound is defined), ``k2_met`` (fraction), and
+    engagements where the bound is defined and ε_ss was evaluated),
+    ``ss_not_evaluated`` (finite engagements whose ε_ss window was empty: NaN,
+    neither holding nor failing), ``k2_met`` (fraction), and
     ``t_conv_n, t_conv_settled`` (fraction), ``t_conv_median, t_conv_p90``
     (∞ counts as never settled) when ``t_conv`` is present (NaN rows: not
     re-simulated).  Passing a subset of the grid axes as ``by`` gives the marginal
@@ -141,7 +217,7 @@ def cell_table(df: pd.DataFrame, by: list[str] | None = None,
     keys = list(by) if by else (["cell"] if "cell" in df else [])
 
     def stats_of(sub):
-        row = aggregate(sub, confidence)
+        row = aggregate(sub, confidence, design)
         row.update({name: fn(sub) for name, fn in (extra or {}).items()})
         return row
 
@@ -203,17 +279,21 @@ def rank_recommended(cells: pd.DataFrame, mask) -> pd.DataFrame:
 def ranked_recommendation(cells: pd.DataFrame, mask=None) -> tuple[pd.DataFrame, str]:
     """The ranked Pareto cells with a ``recommended`` column, and the rule used.
 
-    Recommended: the Pareto cells without any observed failure (k = 0), else
-    those with the smallest upper bound.
+    Recommended: the Pareto cells without any observed failure (k = 0).  If
+    every cell failed somewhere, no cell is recommended (a cell that failed is
+    not a safe choice, however rarely); the rule says so and names the least
+    bad Pareto cell, which stays first in the ranking.
     """
     mask = recommend(cells) if mask is None else mask
     ranked = rank_recommended(cells, mask)
     safe = ranked["k"] == 0
+    ranked["recommended"] = safe.to_numpy()
     if safe.any():
-        rule = "Pareto cells with no failure observed (k = 0)"
-        ranked["recommended"] = safe.to_numpy()
-    else:
-        best = ranked["upper"].min()
-        rule = "no cell is failure-free: the Pareto cells with the smallest upper bound"
-        ranked["recommended"] = (ranked["upper"] == best).to_numpy()
+        return ranked, "Pareto cells with no failure observed (k = 0)"
+    if not len(ranked):
+        return ranked, "no recommendation: no cell to rank"
+    which = ("every cell has" if not (cells["k"] == 0).any()
+             else "every Pareto cell (the failure-free ones are dominated) has")
+    rule = (f"no recommendation: {which} at least one failure (k > 0), so none is safe to "
+            f"recommend; least bad: cell {ranked['cell'].iloc[0]} (ranked first)")
     return ranked, rule

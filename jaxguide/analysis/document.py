@@ -1,21 +1,34 @@
-"""A tiny document model: headings, text, lists, code, tables and figures, written as
-self-contained HTML (PNGs embedded as base64 ``data:`` URIs, inline CSS, no scripts)
-and as Markdown with the PNGs beside it.
+"""A tiny document model: a verdict box, headings, text, lists, code, tables and figures,
+written as self-contained HTML (rendered from the autoescaped Jinja2 template
+``templates/report.html.j2``: images embedded as base64 ``data:`` URIs, inline CSS, no
+scripts) and as Markdown (tables by :meth:`pandas.DataFrame.to_markdown`) with the
+figures beside it.
 
-Text may hold `code` and **bold** spans (rendered in both formats).  Table cells
-are formatted by :meth:`Doc._cell` (or a per-column formatter): NaN as '—', ±∞ as
-'∞' / '−∞', floats with 4 significant digits, booleans as yes / no.
+Each level-1 heading opens a section; the HTML lists the sections (and their level-2
+headings) in a table of contents, and a section opened with ``collapsed=True`` is a
+``<details>`` element.  Text may hold `code` and **bold** spans (rendered in both
+formats).  Table cells are formatted by :meth:`Doc._cell` (or a per-column formatter):
+NaN as '—', ±∞ as '∞' / '−∞', floats with 4 significant digits, booleans as yes / no.
 """
 
 from __future__ import annotations
 
 import base64
 import dataclasses
-import html
+import re
 from pathlib import Path
 
+import jinja2
 import numpy as np
 import pandas as pd
+from markupsafe import Markup, escape
+
+FIGURE_FORMATS = ("png", "svg", "pdf")
+DEFAULT_DPI = 150       # PNG resolution (the issue asks for at least 150 dpi)
+_MIME = {"png": "image/png", "svg": "image/svg+xml"}
+_LOADER = jinja2.PackageLoader("jaxguide.analysis", "templates")
+_ENV = jinja2.Environment(loader=_LOADER, autoescape=True, trim_blocks=True, lstrip_blocks=True)
+_MD_ENV = jinja2.Environment(loader=_LOADER, autoescape=False, keep_trailing_newline=True)
 
 
 @dataclasses.dataclass
@@ -26,14 +39,22 @@ class _Figure:
 
 
 class Doc:
-    """A tiny document (headings, text, tables, code, figures) rendered to HTML and Markdown."""
+    """A tiny document (verdict, headings, text, tables, code, figures) → HTML and Markdown."""
 
     def __init__(self, title: str):
         self.title = title
         self.blocks: list[tuple[str, object]] = []
+        self.verdict: list[str] = []        # the summary box's items (inline markup)
+        self.warnings: list[str] = []       # shown in the box, highlighted
+        self.verdict_code: list[str] = []   # commands shown in the box
+        self.footer = ""                    # the last line, after every (collapsed) section
 
-    def h(self, level: int, text: str):
-        self.blocks.append(("h", (level, text)))
+    def summary(self, items, warnings=(), code=()):
+        """The box at the top: what a reader acts on (items, warnings, commands)."""
+        self.verdict, self.warnings, self.verdict_code = list(items), list(warnings), list(code)
+
+    def h(self, level: int, text: str, collapsed: bool = False):
+        self.blocks.append(("h", (level, text, collapsed)))
 
     def p(self, text: str):
         self.blocks.append(("p", text))
@@ -71,94 +92,114 @@ class Doc:
         return "—" if v is None else str(v)
 
     def _table_rows(self, df, fmt):
-        cols = list(df.columns)
-        rows = [[self._cell(r[c], fmt.get(c)) for c in cols] for _, r in df.iterrows()]
+        cols = [str(c) for c in df.columns]
+        rows = [[self._cell(r[c], fmt.get(c)) for c in df.columns] for _, r in df.iterrows()]
         return cols, rows
 
-    def write(self, out: Path, png_dir: Path) -> tuple[Path, Path]:
-        png_dir.mkdir(parents=True, exist_ok=True)
-        pngs = {}
+    def write(self, out: Path, fig_dir: Path, fmt: str = "png",
+              dpi: int = DEFAULT_DPI) -> tuple[Path, Path]:
+        """``report.md`` (figures in ``fig_dir`` as ``fmt``) and ``report.html`` (embedded:
+        PNG or SVG; a PDF figure is embedded as a PNG of the same figure)."""
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        files, embed = {}, {}
         for kind, obj in self.blocks:
             if kind == "fig":
-                path = png_dir / f"{obj.name}.png"
-                obj.fig.savefig(path, dpi=110, bbox_inches="tight")
-                pngs[obj.name] = path
+                files[obj.name] = _save(obj.fig, fig_dir / f"{obj.name}.{fmt}", dpi)
+                embed[obj.name] = (files[obj.name] if fmt in _MIME else
+                                   _save(obj.fig, fig_dir / f"{obj.name}.png", dpi))
+        rel = fig_dir.relative_to(out)
         md_path, html_path = out / "report.md", out / "report.html"
-        md_path.write_text(self.to_markdown(pngs, png_dir.relative_to(out)), encoding="utf-8")
-        html_path.write_text(self.to_html(pngs), encoding="utf-8")
+        md_path.write_text(self.to_markdown({k: rel / v.name for k, v in files.items()}),
+                           encoding="utf-8")
+        html_path.write_text(self.to_html(embed), encoding="utf-8")
         return md_path, html_path
 
-    def to_markdown(self, pngs, rel: Path) -> str:
-        lines = [f"# {self.title}", ""]
+    def _block_dicts(self) -> list[dict]:
+        """The blocks as the templates' dicts: raw text for Markdown, inline markup for HTML."""
+        out = []
         for kind, obj in self.blocks:
             if kind == "h":
-                lines += ["#" * (obj[0] + 1) + " " + obj[1], ""]
+                out.append(dict(kind="h", level=obj[0], text=obj[1], collapsed=obj[2]))
             elif kind == "p":
-                lines += [obj, ""]
+                out.append(dict(kind="p", text=obj, html=inline_md(obj)))
             elif kind == "ul":
-                lines += [f"- {it}" for it in obj] + [""]
+                out.append(dict(kind="ul", entries=obj, html=[inline_md(it) for it in obj]))
             elif kind == "code":
-                lines += [f"```{obj[1]}", obj[0], "```", ""]
+                out.append(dict(kind="code", text=obj[0], lang=obj[1]))
             elif kind == "table":
                 cols, rows = self._table_rows(*obj)
-                esc = (lambda s: str(s).replace("|", "\\|"))
-                lines.append("| " + " | ".join(esc(c) for c in cols) + " |")
-                lines.append("|" + "|".join("---" for _ in cols) + "|")
-                lines += ["| " + " | ".join(esc(c) for c in r) + " |" for r in rows]
-                lines.append("")
+                md = pd.DataFrame([[v.replace("|", "\\|") for v in r] for r in rows],
+                                  columns=[c.replace("|", "\\|") for c in cols])
+                out.append(dict(kind="table", cols=[inline_md(c) for c in cols],
+                                rows=[[inline_md(v) for v in r] for r in rows],
+                                md=md.to_markdown(index=False, tablefmt="github",
+                                                  disable_numparse=True)))
             elif kind == "fig":
-                lines += [f"![{obj.caption}]({(rel / pngs[obj.name].name).as_posix()})", "",
-                          f"*{obj.caption}*", ""]
-        return "\n".join(lines)
+                out.append(dict(kind="fig", name=obj.name, caption=obj.caption,
+                                html=inline_md(obj.caption)))
+        return out
 
-    def to_html(self, pngs) -> str:
-        e = html.escape
-        parts = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
-                 f"<title>{e(self.title)}</title>", f"<style>{_CSS}</style></head><body>",
-                 f"<h1>{e(self.title)}</h1>"]
-        for kind, obj in self.blocks:
-            if kind == "h":
-                lvl = min(obj[0] + 1, 6)
-                parts.append(f"<h{lvl}>{e(obj[1])}</h{lvl}>")
-            elif kind == "p":
-                parts.append(f"<p>{_inline_md(obj)}</p>")
-            elif kind == "ul":
-                parts.append("<ul>" + "".join(f"<li>{_inline_md(it)}</li>" for it in obj) + "</ul>")
-            elif kind == "code":
-                parts.append(f"<pre><code>{e(obj[0])}</code></pre>")
-            elif kind == "table":
-                cols, rows = self._table_rows(*obj)
-                head = "".join(f"<th>{_inline_md(str(c))}</th>" for c in cols)
-                body = "".join("<tr>" + "".join(f"<td>{_inline_md(c)}</td>" for c in r) + "</tr>"
-                               for r in rows)
-                parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
-            elif kind == "fig":
-                data = base64.b64encode(pngs[obj.name].read_bytes()).decode("ascii")
-                parts.append(f"<figure><img alt=\"{e(obj.caption)}\" "
-                             f"src=\"data:image/png;base64,{data}\">"
-                             f"<figcaption>{_inline_md(obj.caption)}</figcaption></figure>")
-        parts.append("</body></html>")
-        return "\n".join(parts)
+    def _context(self) -> dict:
+        return dict(title=self.title, verdict=self.verdict, warnings=self.warnings,
+                    verdict_code=self.verdict_code, footer=self.footer)
 
+    def to_markdown(self, files) -> str:
+        """The Markdown document; ``files``: figure name -> path relative to the document."""
+        blocks = self._block_dicts()
+        for b in blocks:
+            if b["kind"] == "fig":
+                b["file"] = Path(files[b["name"]]).as_posix()
+        return _MD_ENV.get_template("report.md.j2").render(blocks=blocks, **self._context())
 
-_CSS = ("body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;"
-        "max-width:1200px;margin:2em auto;padding:0 1em;color:#222;line-height:1.45}"
-        "table{border-collapse:collapse;margin:0.6em 0 1.2em;font-size:0.9em}"
-        "th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}"
-        "th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}"
-        "figure{margin:1em 0}img{max-width:100%;height:auto;border:1px solid #ddd}"
-        "figcaption{font-size:0.9em;color:#555}pre{background:#f6f6f6;padding:0.6em;"
-        "overflow-x:auto}code{background:#f6f6f6;padding:0 2px}h2{border-bottom:1px solid #ddd}")
+    def to_html(self, embed) -> str:
+        """The HTML page; ``embed``: figure name -> the PNG / SVG file embedded."""
+        intro, sections, ids = [], [], set()
+        for b in self._block_dicts():
+            if b["kind"] == "fig":
+                path = embed[b["name"]]
+                data = base64.b64encode(path.read_bytes()).decode("ascii")
+                b["src"] = f"data:{_MIME[path.suffix[1:]]};base64,{data}"
+            if b["kind"] == "h":
+                b["id"], b["tag"] = _anchor(b["text"], ids), min(b["level"] + 1, 6)
+            if b["kind"] == "h" and b["level"] == 1:
+                sections.append(dict(id=b["id"], title=b["text"], collapsed=b["collapsed"],
+                                     blocks=[], subs=[]))
+            elif sections:
+                sections[-1]["blocks"].append(b)
+                if b["kind"] == "h" and b["level"] == 2:
+                    sections[-1]["subs"].append((b["id"], b["text"]))
+            else:
+                intro.append(b)
+        ctx = self._context()
+        ctx.update(verdict=[inline_md(v) for v in self.verdict],
+                   warnings=[inline_md(w) for w in self.warnings])
+        return _ENV.get_template("report.html.j2").render(
+            intro=intro, sections=sections, **ctx)
 
 
-def _inline_md(text: str) -> str:
-    """Escape HTML and render `code` and **bold** spans."""
-    s = html.escape(str(text))
+def _save(fig, path: Path, dpi: int) -> Path:
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    return path
+
+
+def _anchor(text: str, taken: set) -> str:
+    """A unique HTML id from a heading."""
+    base = "sec-" + (re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "x")
+    aid, i = base, 2
+    while aid in taken:
+        aid, i = f"{base}-{i}", i + 1
+    taken.add(aid)
+    return aid
+
+
+def inline_md(text) -> Markup:
+    """Escape HTML and render `code` and **bold** spans (safe markup for the template)."""
     out = []
-    for i, chunk in enumerate(s.split("`")):
+    for i, chunk in enumerate(str(text).split("`")):
         if i % 2:   # inside a `code` span
-            out.append(f"<code>{chunk}</code>")
+            out.append(Markup("<code>%s</code>") % chunk)
         else:
             bold = chunk.split("**")
-            out.append("".join(f"<b>{c}</b>" if j % 2 else c for j, c in enumerate(bold)))
-    return "".join(out)
+            out.append(Markup("").join(Markup("<b>%s</b>") % c if j % 2 else escape(c)
+                                       for j, c in enumerate(bold)))
+    return Markup("").join(out)

@@ -28,13 +28,13 @@ and :func:`replicate_ids` build the replicated designs.
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 from scipy import stats as _sps
-from scipy.stats import qmc
 
 from jaxguide.analysis.stats import DEFAULT_CONFIDENCE, clopper_pearson, upper_bound
+from jaxguide.study.designs import DESIGNS
+from jaxguide.study.table import replicated_design
 
 SAMPLERS = ("random", "lhs", "sobol")
 RESULT_KEYS = ("method", "n", "k", "p_hat", "ci_lo", "ci_hi", "upper", "certifiable",
@@ -77,7 +77,8 @@ def failure_interval(failed, sampler: str, replicate=None,
 
     Args:
         failed: bool array, one entry per engagement (of one cell, or overall).
-        sampler: ``"random"``, ``"lhs"`` or ``"sobol"`` — how the draws were made.
+        sampler: ``"random"``, ``"lhs"`` or ``"sobol"`` — how the draws were made
+            (a sensitivity design, ``"saltelli"`` / ``"morris"``, gets no interval).
         replicate: int array (same length) naming the independent randomization
             of the design each engagement belongs to; used for lhs/sobol, ignored
             for random (i.i.d. draws stay i.i.d. when pooled).
@@ -91,11 +92,14 @@ def failure_interval(failed, sampler: str, replicate=None,
         only), ``reason`` ('' when nothing is withheld), ``replicates`` (R, 0
         if none), ``confidence``.  Undefined values are NaN, never 0.
     """
-    if sampler not in SAMPLERS:
-        raise ValueError(f"sampler: unknown {sampler!r}; allowed: {', '.join(SAMPLERS)}")
+    if sampler not in SAMPLERS + DESIGNS:
+        raise ValueError(f"sampler: unknown {sampler!r}; allowed: "
+                         f"{', '.join(SAMPLERS + DESIGNS)}")
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence: {confidence!r} is out of range; allowed: 0 < confidence < 1")
     f = _as_failed(failed)
+    if sampler in DESIGNS:
+        return _no_interval(f, sampler, 0, confidence)
     if sampler == "random":
         return _exact(f, confidence)
     if replicate is None:
@@ -122,6 +126,9 @@ def _no_interval(f: np.ndarray, sampler: str, R: int, confidence: float) -> dict
     n, k = f.size, int(f.sum())
     reason = (f"{sampler} draws are not i.i.d.: an interval needs R >= 2 independently "
               f"randomized replicates of the design (study key `replicates`), got R = {R}")
+    if sampler in DESIGNS:
+        reason = (f"{sampler} is a sensitivity design (structured rows, not a sample of the "
+                  f"input distribution): no interval of the failure probability")
     if n == 0:
         reason = "no engagements (n = 0): nothing to estimate; " + reason
     return _result("none", n, k, k / n if n else _NAN, _NAN, _NAN, _NAN, False, reason, R,
@@ -206,14 +213,6 @@ def replicate_ids(n_per_cell: int, replicates: int) -> np.ndarray:
     return np.repeat(np.arange(R, dtype=np.int64), int(n_per_cell) // R)
 
 
-def _engine(kind: str, d: int, rng: np.random.Generator):
-    cls = qmc.LatinHypercube if kind == "lhs" else qmc.Sobol
-    try:
-        return cls(d, scramble=True, rng=rng)
-    except TypeError:   # scipy < 1.15 names the generator `seed`
-        return cls(d, scramble=True, seed=rng)
-
-
 def scrambled_design(kind: str, n: int, d: int, replicates: int, seed):
     """R independent randomizations of a design, n/R points each, stacked.
 
@@ -221,7 +220,8 @@ def scrambled_design(kind: str, n: int, d: int, replicates: int, seed):
     (independently scrambled Sobol sequences, first n/R points of each) or
     ``"random"`` (i.i.d. uniforms, for symmetry).  Replicate r uses the r-th
     child of ``numpy.random.SeedSequence(seed)``, so the replicates are
-    independent and the design is a function of (seed, R) only.
+    independent and the design is a function of (seed, R) only.  It is the
+    study's own design (:func:`jaxguide.study.table.replicated_design`).
 
     Returns:
         ``(u, ids)``: unit samples of shape (n, d), clipped into the open cube
@@ -230,19 +230,4 @@ def scrambled_design(kind: str, n: int, d: int, replicates: int, seed):
     if kind not in SAMPLERS:
         raise ValueError(f"kind: unknown {kind!r}; allowed: {', '.join(SAMPLERS)}")
     ids = replicate_ids(n, replicates)
-    m = n // int(replicates)
-    children = np.random.SeedSequence(seed).spawn(int(replicates))
-    blocks = []
-    for child in children:
-        rng = np.random.default_rng(child)
-        if d == 0:
-            blocks.append(np.zeros((m, 0)))
-        elif kind == "random":
-            blocks.append(rng.random((m, d)))
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")   # Sobol balance warning: m not a power of 2
-                blocks.append(_engine(kind, d, rng).random(m))
-    u = np.concatenate(blocks, axis=0) if blocks else np.zeros((0, d))
-    tiny = np.finfo(float).eps
-    return np.clip(u, tiny, 1.0 - tiny), ids
+    return replicated_design(kind, n, d, int(replicates), np.random.SeedSequence(seed)), ids

@@ -41,6 +41,7 @@ STYLE = {
     "xtick.labelsize": 10,
     "ytick.labelsize": 10,
 }
+DPI = 150           # saved PNGs (the issue asks for at least 150 dpi)
 PURSUER = "tab:blue"
 TARGET = "tab:red"
 CHANNELS = (("a_r", r"$a_P^r$", "tab:green"), ("a_gamma", r"$a_P^\gamma$", "tab:blue"),
@@ -66,7 +67,7 @@ def _col(df, name) -> np.ndarray:
 
 def _finish(fig: Figure, path, tight: bool = False) -> Figure:
     if path is not None:
-        fig.savefig(path, dpi=120, bbox_inches="tight" if tight else None)
+        fig.savefig(path, dpi=DPI, bbox_inches="tight" if tight else None)   # format: path's suffix
     return fig
 
 
@@ -138,7 +139,7 @@ def plot_trajectory_3d(df, title: str | None = None, path=None, ax=None,
         ax.set_xlim(mid[0] - span[0] / 2, mid[0] + span[0] / 2)
         ax.set_ylim(mid[1] - span[1] / 2, mid[1] + span[1] / 2)
         ax.set_zlim(mid[2] - span[2] / 2, mid[2] + span[2] / 2)
-        ax.set_box_aspect(tuple(span / span.max()))
+        ax.set_box_aspect(tuple(span / span.max()), zoom=1.08)   # less empty margin (more clips the box)
     ax.set_xlabel("x (m)", labelpad=10)
     ax.set_ylabel("y (m)", labelpad=10)
     ax.set_zlabel("z (m)", labelpad=8)

@@ -26,7 +26,6 @@ from scipy.stats import truncnorm
 from jaxguide.analysis.worst_case import evaluate_chunked
 
 
-
 def _truncnorm_logpdf(u, mu, sd):
     a, b = (-1 - mu) / sd, (1 - mu) / sd
     return (N.logpdf((u - mu) / sd) - np.log(sd) - np.log(N.cdf(b) - N.cdf(a))).sum(axis=(-2, -1))
@@ -60,7 +59,7 @@ def plain_mc_probability(params, config, n: int = 2000, seed: int = 1, temperatu
     rng = np.random.default_rng(seed)
     K = config.target_profile_points
     _, ex = evaluate_chunked(rng.uniform(-1, 1, (n, K, 3)), params, config, temperature)
-    k = int(np.sum((ex <= 0) | ~np.isfinite(ex)))
+    k = int(np.sum(ex <= 0))   # non-finite runs come back as −inf: failures
     p = k / n
     z = 1.96
     c = (p + z * z / (2 * n)) / (1 + z * z / n)
@@ -87,8 +86,7 @@ def _mixture_is(params, config, mu, sd, n, lam, rng, temperature):
         w = np.exp(logp - logq)
     else:
         w = np.exp(logp - np.logaddexp(np.log1p(-lam) + logp, np.log(lam) + logq))
-    _, ex = evaluate_chunked(u, params, config, temperature)
-    ex = np.where(np.isfinite(ex), ex, -np.inf)
+    _, ex = evaluate_chunked(u, params, config, temperature)   # −inf: non-finite (failed)
     return u, ex, w
 
 
@@ -112,7 +110,8 @@ def cross_entropy_is(params, config, n_level: int = 500, rho: float = 0.1, n_fin
     for _ in range(max_levels):
         u, ex, w = _mixture_is(params, config, mu, sd, n_level, lam, rng, temperature)
         sims += n_level
-        gamma = max(float(np.quantile(ex, rho)), 0.0)
+        # a sample, not an interpolation (−inf − −inf would be NaN)
+        gamma = max(float(np.quantile(ex, rho, method="inverted_cdf")), 0.0)
         e = ex <= gamma
         we = w[e] / w[e].sum()
         mu = np.einsum("n,nkc->kc", we, u[e])

@@ -51,14 +51,21 @@ computes:
   new seed) and reports those intervals separately.
 * **Gain sensitivities** of one engagement of the top recommended cell
   (:func:`jaxguide.analysis.tuning.gain_sensitivities`).
+* **What drives failures**, when the run directory holds a sensitivity study
+  (``jaxguide sensitivity``): Sobol indices or Morris effects per output
+  (:mod:`jaxguide.analysis.report_sensitivity`).
 """
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
 from pathlib import Path
 
-from jaxguide.analysis import report_render, stats
+from tqdm import tqdm
+
+from jaxguide.analysis import report_map, report_render, report_sensitivity, stats
 from jaxguide.analysis.report_summary import compute_summary
 from jaxguide.sim import jsonio
 from jaxguide.study.rundir import load_run
@@ -68,7 +75,8 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
                  confidence: float = stats.DEFAULT_CONFIDENCE, target_p: float = 1e-3,
                  conv_samples: int = 8, conv_tol: float = 0.1, holdout_cells: int = 3,
                  holdout_seed: int | None = None, rerun: bool = True,
-                 sensitivities: bool = True, progress=print) -> dict:
+                 sensitivities: bool = True, fig_format: str = "png",
+                 progress=print) -> dict:
     """Write ``report.html``, ``report.md`` (+ ``figures/``) and ``summary.json``.
 
     Args:
@@ -87,7 +95,9 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
         sensitivities: add the gain sensitivities (forward mode and finite
             differences) of one engagement of the top recommended cell, over
             min(tf, 20 s); a failure there leaves a note, the report is still written.
-        progress: a callable for progress lines (None: silent).
+        fig_format: format of the figures in ``figures/``: png (150 dpi), svg or pdf.
+        progress: a callable for progress lines (None: silent; :func:`phase_progress`:
+            one tqdm bar per phase).
 
     Returns:
         The summary dict (also written to ``summary.json``; DataFrames where the
@@ -107,10 +117,54 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
                               rerun=rerun, sensitivities=sensitivities, say=say)
     doc = report_render.render(summary, say)
     result = summary.as_dict()
+    if report_map.map_summary(run.dir) is not None:   # a run directory written by 'jaxguide map'
+        result["map"] = report_map.map_summary(run.dir)
+    if report_sensitivity.sensitivity_summary(run.dir) is not None:   # 'jaxguide sensitivity'
+        result["sensitivity"] = report_sensitivity.sensitivity_summary(run.dir)
     result["report_wall_s"] = round(time.perf_counter() - t_start, 3)
     report_render.footer(doc, result["report_wall_s"])
-    md, htm = doc.write(out, out / "figures")
+    md, htm = doc.write(out, out / "figures", fig_format)
     (out / "summary.json").write_text(jsonio.dumps(result, indent=2) + "\n")
     result["files"] = dict(html=str(htm), md=str(md), json=str(out / "summary.json"))
-    say(f"report: {htm}, {md}, {out / 'summary.json'}")
+    (progress.done if isinstance(progress, PhaseBars) else say)(
+        f"report: {htm}, {md}, {out / 'summary.json'}")
     return result
+
+
+class PhaseBars:
+    """``build_report``'s progress as tqdm bars on stderr: each "report: …" phase gets its own
+    bar showing its elapsed time (refreshed every second), closed when the next one starts."""
+
+    def __init__(self, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.bar, self._stop = None, threading.Event()
+
+    def __call__(self, msg: str) -> None:
+        self.close()
+        if "warning" in msg:
+            tqdm.write(msg, file=self.stream)
+            return
+        self.bar = tqdm(total=None, desc=msg, file=self.stream, bar_format="{desc} [{elapsed}]")
+        self._stop = threading.Event()
+        threading.Thread(target=self._tick, args=(self.bar, self._stop), daemon=True).start()
+
+    @staticmethod
+    def _tick(bar, stop) -> None:
+        while not stop.wait(1.0):
+            bar.refresh()
+
+    def done(self, msg: str) -> None:
+        """Close the last bar and print ``msg`` as a plain line."""
+        self.close()
+        tqdm.write(msg, file=self.stream)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self._stop.set()
+            self.bar.close()
+            self.bar = None
+
+
+def phase_progress(stream=None) -> PhaseBars:
+    """A ``progress`` for :func:`build_report`: one bar per re-simulation phase."""
+    return PhaseBars(stream)

@@ -29,9 +29,10 @@ import matplotlib as mpl
 import numpy as np
 import pandas as pd
 from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxguide.analysis.plots import _styled
+from jaxguide.analysis.plots import DPI, _styled
 
 # -------------------------------------------------------------- labels and units
 
@@ -112,7 +113,7 @@ def fmt_value(v) -> str:
 
 def _finish(fig: Figure, path) -> Figure:
     if path is not None:
-        fig.savefig(path, dpi=110, bbox_inches="tight")
+        fig.savefig(path, dpi=DPI, bbox_inches="tight")
     return fig
 
 
@@ -469,9 +470,6 @@ def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_la
     ax.scatter(xv[~mask], yv[~mask], s=30, color="0.6", label="dominated cells")
     ax.scatter(xv[mask], yv[mask], s=70, color="tab:red", edgecolor="k", zorder=3,
                label="Pareto set (all objectives)")
-    for xi, yi, lab in zip(xv[mask], yv[mask], cells[label_col].to_numpy()[mask]):
-        if np.isfinite(xi) and np.isfinite(yi):
-            ax.annotate(str(lab), (xi, yi), textcoords="offset points", xytext=(5, 5), fontsize=9)
     if logx and np.nanmin(xv) > 0:
         ax.set_xscale("log")
     ax.set_xlabel(x_label)
@@ -479,4 +477,32 @@ def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_la
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     ax.set_title(title or "gain recommendation: Pareto set of grid cells")
+    FigureCanvasAgg(fig).draw()   # final limits and layout: label boxes known in pixels
+    _label_points(ax, xv[mask], yv[mask], cells[label_col].to_numpy()[mask])
     return _finish(fig, path)
+
+
+# label offsets (points) tried in turn: the first whose box overlaps no placed label wins
+_LABEL_OFFSETS = ((5, 5), (5, -13), (-8, 7), (-8, -13), (10, 16), (-14, 18), (12, -24), (-16, -26))
+
+
+def _label_points(ax, xs, ys, labels) -> None:
+    """Annotate points without overlapping labels: points within 4 px share one label
+    ("0, 1, 2"), then a greedy search over a few offsets places each label."""
+    groups: dict = {}
+    for xi, yi, lab in zip(xs, ys, labels):
+        if np.isfinite(xi) and np.isfinite(yi):
+            px = ax.transData.transform((xi, yi))
+            key = next((k for k in groups if np.hypot(*(np.asarray(k) - px)) < 4), tuple(px))
+            groups.setdefault(key, [xi, yi, []])[2].append(str(lab))
+    placed = []
+    for xi, yi, labs in groups.values():
+        lab = ", ".join(labs) if len(labs) <= 6 else f"{', '.join(labs[:5])}, … ({len(labs)})"
+        for dx, dy in _LABEL_OFFSETS:
+            ann = ax.annotate(str(lab), (xi, yi), textcoords="offset points", xytext=(dx, dy),
+                              fontsize=9)
+            box = ann.get_window_extent(ax.figure.canvas.get_renderer()).expanded(1.1, 1.2)
+            if not any(box.overlaps(o) for o in placed) or (dx, dy) == _LABEL_OFFSETS[-1]:
+                placed.append(box)
+                break
+            ann.remove()

@@ -17,14 +17,15 @@ import pandas as pd
 from jaxguide.analysis import distribution_plots as dp
 from jaxguide.analysis import plots
 from jaxguide.analysis import report_plots as rp
+from jaxguide.analysis import report_map, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, OBJECTIVE_LABELS, axis_name
 from jaxguide.analysis.document import Doc
 from jaxguide.analysis.report_summary import ReportSummary, Sensitivities, Worst
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
-CELL_COLUMNS = ("n", "k", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper", "rule_of_three",
-                "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median")
+CELL_COLUMNS = ("n", "k", "method", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper",
+                "rule_of_three", "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median")
 
 
 def fmt_p(v) -> str:
@@ -48,11 +49,95 @@ def _version() -> str:
         return "unknown"
 
 
+# ====================================================================== the verdict
+
+def _rate_item(s: ReportSummary) -> str:
+    o, pct = s.overall, f"{s.confidence:.0%}"
+    head = (f"**Failure rate {fmt_p(o['p_hat'])}**: {o['k']} of {o['n']} engagements failed "
+            f"(failures = violations + non-finite = {o['n_violated']} + {o['n_nonfinite']}); ")
+    if o.get("method") == "none":
+        return head + f"no interval ({o['interval_note']})."
+    return (head + f"two-sided {pct} interval [{fmt_p(o['ci_lo'])}, {fmt_p(o['ci_hi'])}], "
+            f"one-sided {pct} upper bound **{fmt_p(o['upper'])}** (method: {o.get('method')}).")
+
+
+def _recommend_item(s: ReportSummary) -> str:
+    cells = s.recommendation.recommended_cells
+    if not cells:
+        return f"**No recommended gains**: {s.recommendation.rule}."
+    top = s.cells.loc[s.cells["cell"] == cells[0]].iloc[0]
+    axes_txt = _axes_text(s.run.axes, top)
+    text = (f"**Recommended gains**: cell {int(top['cell'])}{f' ({axes_txt})' if axes_txt else ''}, "
+            f"{int(top['k'])} failures in {int(top['n'])}, upper bound {fmt_p(top['upper'])} "
+            "(chosen on the same samples: optimistic)")
+    if s.holdout_error is not None:
+        return text + f"; the hold-out run failed ({s.holdout_error})."
+    if s.holdout is None or not len(s.holdout.table):
+        return text + "; no hold-out check (`--holdout N`)."
+    h = s.holdout.table.loc[s.holdout.table["cell"] == cells[0]]
+    if not len(h):
+        return text + "."
+    h = h.iloc[0]
+    return (text + f"; **hold-out** ({int(h['n'])} fresh samples): {int(h['k'])} failures, "
+            f"upper bound {fmt_p(h['upper'])}.")
+
+
+def _ss_item(s: ReportSummary) -> str:
+    fr = [(label, s.ss.get(f"{label}_holds_fraction")) for label in ("printed", "corrected")]
+    parts = [f"the {label} bound holds in {v:.1%}" for label, v in fr if v is not None]
+    ne = s.ss.get("not_evaluated", 0)
+    apart = (f" ({ne} finite engagement(s) not evaluated: empty ε_ss window, "
+             "ss_fraction × n_steps < 1)") if ne else ""
+    if not parts:
+        return f"**Steady-state bound**: not evaluated (no defined bound or no ε_ss){apart}."
+    return ("**Steady-state bound**: " + ", ".join(parts)
+            + f" of the finite engagements where it is defined and evaluated{apart}.")
+
+
+def _worst_item(s: ReportSummary) -> tuple[str | None, list[str]]:
+    if not s.worst.groups or not s.worst.groups[0].records:
+        return None, []
+    rec = s.worst.groups[0].records[0]
+    return (f"**Worst engagement**: id {rec['id']} (cell {rec['cell']}, {rec['status']}, "
+            f"margin_min {rp.fmt_value(rec['margin_min'])} m); re-run it with the command "
+            "below."), [rec["command"]]
+
+
+def _warnings(s: ReportSummary) -> list[str]:
+    out, df = [], s.df
+    if not s.certification.get("certifiable", True):
+        out.append(f"Warning: {s.certification['note']}.")
+    if "k2_condition_met" in df and len(df):
+        bad = ~df["k2_condition_met"].astype(bool)
+        if bad.any():
+            n_cells = df.loc[bad, "cell"].nunique() if "cell" in df else 1
+            out.append(f"Warning: the paper's condition on K2 (K2 > sup|Δ|) is not met in "
+                       f"{int(bad.sum())} of {len(df)} engagements ({n_cells} cell(s)): the "
+                       "barrier guarantee is not proven there.")
+    for what, err in (("re-simulation", s.worst.rerun_error), ("hold-out", s.holdout_error),
+                      ("gain sensitivities", s.sensitivity_error)):
+        if err is not None:
+            out.append(f"Warning: the {what} failed ({err}).")
+    return out
+
+
+def _verdict(doc: Doc, s: ReportSummary) -> None:
+    """The box at the top: what a reader can act on in ten seconds."""
+    run, cert = s.run, s.certification
+    desc = run.study.get("description") if isinstance(run.study, dict) else None
+    axes = ", ".join(f"`{a}`" for a in run.axes) or "no grid axis"
+    study = (f"**Study** `{run.name}`{f' ({desc})' if desc else ''}: {len(s.df)} engagements in "
+             f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
+    worst, code = _worst_item(s)
+    items = [study, _rate_item(s), _recommend_item(s), _ss_item(s), worst]
+    doc.summary([i for i in items if i], _warnings(s), code)
+
+
 # ====================================================================== study, overall, cells
 
 def _study_section(doc: Doc, s: ReportSummary) -> None:
     run = s.run
-    doc.h(1, "Study and provenance")
+    doc.h(1, "Study and provenance", collapsed=True)
     doc.p(f"Run directory: `{run.dir}`. Engagements: **{len(s.df)}** in **{len(s.cells)}** grid "
           f"cell(s); grid axes: {', '.join(f'`{a}`' for a in run.axes) or 'none'}.")
     doc.table(s.provenance)
@@ -64,7 +149,9 @@ def _study_section(doc: Doc, s: ReportSummary) -> None:
 def _overall_section(doc: Doc, s: ReportSummary) -> None:
     pct, o, cert = f"{s.confidence:.0%}", s.overall, s.certification
     doc.h(1, "Violation probability")
-    doc.p(f"Definition: {FAILURE_NOTE}. Intervals are exact (Clopper–Pearson): two-sided "
+    how = ("exact (Clopper–Pearson)" if o.get("method") == "clopper-pearson"
+           else f"`{o.get('method')}` ({o.get('interval_note')})")
+    doc.p(f"Definition: {FAILURE_NOTE}. Intervals are {how}: two-sided "
           f"{pct}, and the one-sided {pct} upper bound. The overall figure pools all cells "
           "(an engagement drawn uniformly from the grid), so it describes the study, not one gain.")
     orow = dict(scope="overall", n=o["n"], failures=o["k"], violated=o["n_violated"],
@@ -76,6 +163,9 @@ def _overall_section(doc: Doc, s: ReportSummary) -> None:
         orow["rule of three 3/n"] = o["rule_of_three"]
     doc.table(pd.DataFrame([orow]), fmt={"rate": fmt_p, f"one-sided {pct} upper": fmt_p,
                                          "1 − β^(1/n)": fmt_p, "rule of three 3/n": fmt_p})
+    if not cert.get("certifiable", True):
+        doc.p(f"**No certification claim**: {cert['note']}.")
+        return
     doc.p(f"To certify a violation probability below **{s.target_p:g}** at {pct} confidence with "
           f"zero failures needs n = ⌈ln β / ln(1 − ε_p)⌉ = **{cert['zero_failure_samples']}** "
           f"engagements per configuration (β = {1 - s.confidence:.3g}). This run has "
@@ -90,8 +180,10 @@ def _cells_section(doc: Doc, s: ReportSummary) -> None:
     if "t_conv_median" in cells:
         show += ["t_conv_settled", "t_conv_median", "t_conv_p90"]
     pfmt = {c: fmt_p for c in ("p_hat", "ci_lo", "ci_hi", "upper", "rule_of_three")}
-    doc.p(f"k = failures, p_hat = k/n, [ci_lo, ci_hi] two-sided exact {pct}, upper = one-sided "
-          f"exact {pct} (for k = 0: 1 − β^(1/n)), rule_of_three = 3/n (k = 0 only); margins, "
+    doc.p(f"k = failures, p_hat = k/n, [ci_lo, ci_hi] two-sided {pct}, upper = one-sided "
+          f"{pct}, both by the `method` column (clopper-pearson: exact, for k = 0 upper = "
+          f"1 − β^(1/n); replicate-t / clopper-pearson-pooled / none: non-i.i.d. design, see "
+          f"the interval_note in summary.json), rule_of_three = 3/n (i.i.d., k = 0 only); margins, "
           "ε_ss in m; ε_ss over finite engagements; margin_worst = −∞ if a cell has a non-finite "
           "engagement (its metrics froze at the last finite sample).")
     doc.table(cells[[c for c in show if c in cells]], fmt=pfmt)
@@ -172,7 +264,7 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
 # ====================================================================== sensitivities
 
 def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
-    doc.h(2, "Gain sensitivities")
+    doc.h(1, "Gain sensitivities")
     if s.sensitivity_error is not None:
         doc.p(f"**Gain sensitivities failed** ({s.sensitivity_error}); the rest of the report "
               "is unaffected.")
@@ -192,8 +284,12 @@ def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
           "`margin_min` is a minimum over time: its derivative is that of the argmin sample.")
     for n in sens.notes:
         doc.p(n)
+    # With the exact sign (phi = 0) the law is discontinuous: a finite difference across a
+    # switch measures a jump, not a derivative, so disagreement is "not defined", not an alarm.
+    undefined = "not defined (φ = 0)" if sens.phi == 0.0 else "differs"
     doc.table(sens.table[["parameter", "value", "d margin_min/dθ", "d eps_ss/dθ", "d soft margin/dθ",
-                          "FD rel. error", "FD check"]])
+                          "FD rel. error", "FD check"]],
+              fmt={"FD check": lambda v: undefined if v == "differs" else v})
 
 
 # ====================================================================== distributions, ε_ss
@@ -349,26 +445,30 @@ def _holdout_section(doc: Doc, s: ReportSummary) -> None:
 # ====================================================================== the document
 
 def render(s: ReportSummary, say=lambda *_: None) -> Doc:
-    """The report document of a summary (without the timing line: :func:`footer`)."""
+    """The report document of a summary (without the timing line: :func:`footer`): the
+    verdict first, then the numbers and maps, provenance and the study file last (collapsed)."""
     doc = Doc(f"Safety report: {s.run.name}")
-    _study_section(doc, s)
+    _verdict(doc, s)
     _overall_section(doc, s)
     _cells_section(doc, s)
     say("report: figures")
     _grid_section(doc, s)
-    if s.sensitivities_asked:
-        _sensitivity_section(doc, s)
-    _distribution_section(doc, s)
-    _ss_section(doc, s)
-    _worst_section(doc, s)
+    report_map.section(doc, s.run.dir)     # only when the run directory holds a map
+    report_sensitivity.section(doc, s.run.dir)   # only for a sensitivity study
     _recommend_section(doc, s)
     if s.holdout_samples > 0:
         _holdout_section(doc, s)
+    _ss_section(doc, s)
+    _worst_section(doc, s)
+    if s.sensitivities_asked:
+        _sensitivity_section(doc, s)
+    _distribution_section(doc, s)
+    _study_section(doc, s)
     return doc
 
 
 def footer(doc: Doc, wall_s: float) -> None:
     """The last line: how long the report took, and the versions."""
-    doc.p(f"Report generated in {wall_s:.1f} s by jaxguide "
-          f"{_version()} (Python {platform.python_version()}).")
+    doc.footer = (f"Report generated in {wall_s:.1f} s by jaxguide "
+                  f"{_version()} (Python {platform.python_version()}).")
 

@@ -26,11 +26,11 @@ import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
 from jaxguide.analysis import stats, tuning
-from jaxguide.analysis.cells import (FAILURE_NOTE, OBJECTIVES, aggregate, attach_axes, cell_table,
-                                     nonfinite_mask, ranked_recommendation, recommend,
-                                     status_counts, worst_engagements)
+from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggregate,
+                                     attach_axes, cell_table, interval, nonfinite_mask,
+                                     ranked_recommendation, recommend, status_counts,
+                                     worst_engagements)
 from jaxguide.analysis.steady_state import ss_verdict, window_start
-from jaxguide.model.metrics import failed
 from jaxguide.study.rundir import Run
 from jaxguide.study.table import params_from_table
 
@@ -230,27 +230,45 @@ def study_text(run: Run) -> str:
     return json.dumps(run.study, indent=2)
 
 
+NON_IID_NOTE = ("{sampler} draws are not independent: no zero-failure certification "
+                "(the (1 − ε)^n ≤ β argument needs i.i.d. draws) and no exact binomial "
+                "interval; intervals are from {replicates} randomized replicate(s) of the "
+                "design (study key `replicates`) or withheld with the reason")
+
+
 def overall_summary(df: pd.DataFrame, cells: pd.DataFrame, confidence: float,
-                    target_p: float) -> tuple[dict, dict]:
-    """(overall proportion summary with the violated / non-finite counts, certification)."""
-    overall = stats.proportion_summary(int(failed(df).sum()), len(df), confidence)
+                    target_p: float, design: Design = IID) -> tuple[dict, dict]:
+    """(overall interval with the violated / non-finite counts, certification).
+
+    The interval is the one valid for ``design`` (its ``method`` key names it);
+    the zero-failure certification (``cells_meeting``) is claimed only for
+    i.i.d. draws: for LHS / Sobol it is None and ``note`` says why.
+    """
+    overall = dict(interval(df, confidence, design), confidence=float(confidence),
+                   sampler=design.sampler)
     nv, nf = status_counts(df)
     overall.update(n_violated=nv, n_nonfinite=nf)
     n_cert = stats.samples_to_certify(target_p, confidence)
+    iid = design.sampler == "random"
     cert = dict(target_p=target_p, confidence=confidence, zero_failure_samples=n_cert,
                 samples_per_cell=int(cells["n"].min()) if len(cells) else 0,
-                cells_meeting=int(((cells["k"] == 0) & (cells["n"] >= n_cert)).sum())
-                if len(cells) else 0)
+                sampler=design.sampler, certifiable=iid,
+                note="" if iid else NON_IID_NOTE.format(sampler=design.sampler,
+                                                       replicates=design.replicates),
+                cells_meeting=(int(((cells["k"] == 0) & (cells["n"] >= n_cert)).sum())
+                               if len(cells) else 0) if iid else None)
     return overall, cert
 
 
-def figure_cells(run: Run, df: pd.DataFrame, confidence) -> tuple[list[str], pd.DataFrame, str]:
+def figure_cells(run: Run, df: pd.DataFrame, confidence,
+                 design: Design = IID) -> tuple[list[str], pd.DataFrame, str]:
     """(axes used, cell table for figures, note): at most three axes; more are pooled."""
     axes = run.axes
     if len(axes) <= 3:
-        return axes, attach_axes(cell_table(df, confidence=confidence), df, axes), ""
+        return axes, attach_axes(cell_table(df, confidence=confidence, design=design), df,
+                                 axes), ""
     used = axes[:3]
-    cells = cell_table(df, by=used, confidence=confidence)
+    cells = cell_table(df, by=used, confidence=confidence, design=design)
     note = (f"The study has {len(axes)} grid axes; the grid figures show {', '.join(used)} "
             f"and pool the engagements over {', '.join(axes[3:])} (the marginal).")
     return used, cells, note
@@ -403,7 +421,8 @@ def compute_sensitivities(run: Run, df: pd.DataFrame, cells: pd.DataFrame, say,
 # ====================================================================== hold-out
 
 def compute_holdout(run: Run, recommended_cells: list, n: int, n_cells: int, seed,
-                    confidence: float, say, run_cells: pd.DataFrame) -> Holdout:
+                    confidence: float, say, run_cells: pd.DataFrame,
+                    design: Design = IID) -> Holdout:
     """``n`` fresh samples (seed: the run's + 1 unless given) of the top ``n_cells``
     recommended cells, with exact intervals beside the selection run's bound."""
     cells = recommended_cells[:n_cells]
@@ -412,10 +431,10 @@ def compute_holdout(run: Run, recommended_cells: list, n: int, n_cells: int, see
     rows = []
     for cell in cells:
         vals = run.df.loc[run.df["cell"] == cell, run.axes].iloc[0].to_dict() if run.axes else {}
-        a = aggregate(rs.holdout_run(run, vals, n, seed), confidence)
+        a = aggregate(rs.holdout_run(run, vals, n, seed), confidence, design)
         same = run_cells.loc[run_cells["cell"] == cell]
         rows.append(dict(cell=cell, **vals, n=a["n"], k=a["k"], n_nonfinite=a["n_nonfinite"],
-                         p_hat=a["p_hat"], ci_lo=a["ci_lo"], ci_hi=a["ci_hi"], upper=a["upper"],
+                         method=a["method"], p_hat=a["p_hat"], ci_lo=a["ci_lo"], ci_hi=a["ci_hi"], upper=a["upper"],
                          margin_worst=a["margin_worst"],
                          **{"upper (selection run)": float(same["upper"].iloc[0]) if len(same) else math.nan}))
     return Holdout(seed, n, pd.DataFrame(rows))
@@ -443,9 +462,10 @@ def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
     df, conv_note = run.df.copy(), "not computed"
     if rerun and conv_samples > 0 and len(df):
         df, conv_note = with_convergence(run, df, conv_samples, conv_tol, say)
-    cells = attach_axes(cell_table(df, confidence=confidence), df, run.axes)
-    overall, cert = overall_summary(df, cells, confidence, target_p)
-    fig_axes, fcells, pool_note = figure_cells(run, df, confidence)
+    design = Design.of(run.study, run.meta)
+    cells = attach_axes(cell_table(df, confidence=confidence, design=design), df, run.axes)
+    overall, cert = overall_summary(df, cells, confidence, target_p, design)
+    fig_axes, fcells, pool_note = figure_cells(run, df, confidence, design)
     window = window_start(run)
     rec = compute_recommendation(run, cells)
     sens_asked = bool(sensitivities and len(df))
@@ -454,12 +474,14 @@ def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
     worst_ = compute_worst(run, df, worst, rerun, say)
     hold_asked = holdout > 0 and bool(rec.recommended_cells)
     hold, hold_err = (_guarded("hold-out", say, compute_holdout, run, rec.recommended_cells,
-                               holdout, holdout_cells, holdout_seed, confidence, say, cells)
+                               holdout, holdout_cells, holdout_seed, confidence, say, cells,
+                               design)
                       if hold_asked else (None, None))
     return ReportSummary(
         run=run, df=df, confidence=confidence, target_p=target_p, conv_note=conv_note,
         cells=cells, overall=overall, certification=cert,
-        zero_failure_upper=stats.upper_bound_zero(overall["n"], confidence) if overall["k"] == 0 else None,
+        zero_failure_upper=(stats.upper_bound_zero(overall["n"], confidence)
+                            if overall["k"] == 0 and overall["certifiable"] else None),
         certify_table=pd.DataFrame([{"target": f"{p:g}", "zero-failure n": stats.samples_to_certify(p, confidence)}
                                     for p in CERTIFY_TARGETS]),
         provenance=provenance_rows(run), study_text=study_text(run) if run.study else "",

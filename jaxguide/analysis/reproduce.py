@@ -121,7 +121,8 @@ def summary_line(rec: dict, a: float, b: float) -> str:
             f"nonfinite={g('nonfinite')}, wall {rec['wall_s']:.2f} s")
 
 
-def run_case(params: EngagementParams, config: SimConfig, out, info: dict, title: str) -> CaseResult:
+def run_case(params: EngagementParams, config: SimConfig, out, info: dict, title: str,
+             fig_format: str = "png") -> CaseResult:
     """Simulate one engagement and write its engagement directory into out.
 
     info holds the case's settings (scenario, plant, phi, amax, guidance_dt,
@@ -143,25 +144,26 @@ def run_case(params: EngagementParams, config: SimConfig, out, info: dict, title
                   jax_version=jax.__version__)
     record = jsonable(record)
     a, b = float(params.bounds.a), float(params.bounds.b)
-    write_engagement_dir(out, df, (a, b), title, record)
+    write_engagement_dir(out, df, (a, b), title, record, fig_format=fig_format)
     return CaseResult(record, summary_line(record, a, b), Path(out))
 
 
 def simulate_scenario(scenario: str, plant: str, out, dt: float, tf: float, law: str = "corrected",
                       integrator: str = "rk4", phi: float = 0.0, amax: float = math.inf,
-                      guidance_period_steps: int = 1) -> CaseResult:
+                      guidance_period_steps: int = 1, fig_format: str = "png",
+                      hold: str = "inertial") -> CaseResult:
     """One paper scenario on one plant into out (created only once the inputs are valid).
 
     The arguments are the command line's, already checked one by one; the
     engagement as a whole is validated before any file is created.
     """
-    config = make_config(dt, tf, law, integrator, plant)
+    config = dataclasses.replace(make_config(dt, tf, law, integrator, plant), hold=hold)
     params = make_params(scenario, plant, phi, amax, guidance_period_steps)
     validation.validate(params, config, warn=False)
     out = out_dir(out)
-    info = dict(scenario=scenario, plant=plant, phi=float(phi), amax=amax,
+    info = dict(scenario=scenario, plant=plant, phi=float(phi), amax=amax, hold=hold,
                 guidance_dt=guidance_period_steps * dt, guidance_period_steps=guidance_period_steps)
-    return run_case(params, config, out, info, case_title(scenario, plant, law))
+    return run_case(params, config, out, info, case_title(scenario, plant, law), fig_format)
 
 
 # ---------------------------------------------------------------- the paper's runs

@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import time
+import zipfile
 from pathlib import Path
 
 import jax
@@ -47,13 +48,14 @@ ENGAGEMENT_FILES = ("trajectory.parquet", "metrics.json", *FIGURES)
 
 # --------------------------------------------------------------------- the directory
 
-def engagement_files(figures: bool = True) -> list[str]:
+def engagement_files(figures: bool = True, fig_format: str = "png") -> list[str]:
     """The names write_engagement_dir writes, in the order it writes them."""
-    return list(ENGAGEMENT_FILES if figures else ENGAGEMENT_FILES[:2])
+    figs = [f.replace(".png", f".{fig_format}") for f in FIGURES] if figures else []
+    return [*ENGAGEMENT_FILES[:2], *figs]
 
 
 def write_engagement_dir(out, traj_df: pd.DataFrame, bounds, title: str, record: dict,
-                         figures: bool = True) -> list[str]:
+                         figures: bool = True, fig_format: str = "png") -> list[str]:
     """Write one engagement's files into out (created).
 
     Args:
@@ -65,6 +67,7 @@ def write_engagement_dir(out, traj_df: pd.DataFrame, bounds, title: str, record:
         record: the metrics.json content, written as indented strict JSON
             (jaxguide.sim.jsonio: non-finite floats as null).
         figures: also write trajectory_3d.png, errors.png, controls.png.
+        fig_format: their format, png (150 dpi), svg or pdf (the suffix follows).
 
     Returns:
         the names of the files written (engagement_files).
@@ -74,10 +77,10 @@ def write_engagement_dir(out, traj_df: pd.DataFrame, bounds, title: str, record:
     traj_df.to_parquet(out / "trajectory.parquet", index=False)
     write_json(out / "metrics.json", record)
     if figures:
-        plots.plot_trajectory_3d(traj_df, title=title, path=out / "trajectory_3d.png")
-        plots.plot_errors(traj_df, bounds, title=title, path=out / "errors.png")
-        plots.plot_controls(traj_df, title=title, path=out / "controls.png")
-    return engagement_files(figures)
+        plots.plot_trajectory_3d(traj_df, title=title, path=out / f"trajectory_3d.{fig_format}")
+        plots.plot_errors(traj_df, bounds, title=title, path=out / f"errors.{fig_format}")
+        plots.plot_controls(traj_df, title=title, path=out / f"controls.{fig_format}")
+    return engagement_files(figures, fig_format)
 
 
 # --------------------------------------------------------------------- comparing and re-running
@@ -122,19 +125,31 @@ def _sweep_row(rd: RunDir, meta: dict, eid: int) -> pd.DataFrame:
     if not (isinstance(eid, int) and 0 <= eid < N):
         raise InputError(f"--id: {eid!r} is out of range; allowed: 0 <= id < {N}")
     if rd.results.exists():
-        return pd.read_parquet(rd.results, filters=[("id", "=", eid)])
-    path = rd.chunk(eid // int(meta["chunk"]))
-    if not path.exists():
-        raise InputError(f"--id: engagement {eid} has not been computed yet (no {path.name})")
-    df = pd.read_parquet(path)
-    return df[df["id"] == eid]
+        df = rd.read_results()
+        rd.check_results(meta)
+    else:
+        chunk = int(meta["chunk"])
+        j = eid // chunk
+        problem = rd.chunk_problem(j, j * chunk, min(N, (j + 1) * chunk))
+        if problem == "missing":
+            raise InputError(f"--id: engagement {eid} has not been computed yet "
+                             f"(no {rd.chunk(j).name})")
+        if problem is not None:
+            raise InputError(f"RUN_DIR: chunk {j} is damaged: {problem} (resume the sweep "
+                             "to recompute it)")
+        df = pd.read_parquet(rd.chunk(j))
+    df = df[df["id"] == eid]
+    if len(df) != 1:
+        raise InputError(f"RUN_DIR: {rd.results} is damaged: {len(df)} rows with id {eid}")
+    return df
 
 
 def _item(v):
     return v.item() if hasattr(v, "item") else v
 
 
-def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_stride: int = 1) -> dict:
+def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_stride: int = 1,
+                           fig_format: str = "png") -> dict:
     """Re-simulate engagement eid of a sweep with its full trajectory.
 
     Rebuilds the engagement's parameters from its results row, simulates it
@@ -150,7 +165,10 @@ def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_st
     rd = RunDir(run_dir)
     if not rd.meta.exists():
         raise InputError(f"RUN_DIR: {str(rd.path)!r} is not a sweep directory (no meta.json)")
-    meta = rd.read_meta()
+    meta = rd.read_meta("RUN_DIR")
+    if "random_inputs" not in meta:
+        raise InputError(f"RUN_DIR: {rd.meta} is damaged or the sweep never started: "
+                         "no key 'random_inputs'")
     if bool(meta.get("x64")) != x64_enabled():
         raise InputError(f"--x64: the sweep in {str(rd.path)!r} ran with x64 = {meta.get('x64')}; "
                          "rerun with the same precision" + (" (pass --x64)" if meta.get("x64") else ""))
@@ -176,10 +194,10 @@ def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_st
                                        for k, v in stored.items()}),
         "comparison": comparison,
         "steady_state": trajectory.jsonable({k: _item(row[k]) for k in SS_COLUMNS}),
-        "inputs": trajectory.jsonable(inputs), "files": engagement_files(figures),
+        "inputs": trajectory.jsonable(inputs), "files": engagement_files(figures, fig_format),
     }
     write_engagement_dir(out, traj_df, (float(row["a"]), float(row["b"])), f"{study.name} id {eid}",
-                         doc, figures=figures)
+                         doc, figures=figures, fig_format=fig_format)
     return doc
 
 
@@ -192,15 +210,24 @@ def save_engagement(path, params: EngagementParams, config: SimConfig, extra: di
 
 
 def load_engagement(path):
-    """(params, config, extra) saved by save_engagement."""
-    z = np.load(path)
-    meta = json.loads(str(z["__meta__"]))
-    config = SimConfig(**meta.pop("config"))
-    K = config.target_profile_points
-    template = EngagementParams.make(
-        target=TargetSpec.make(profile=np.zeros((K, 3))) if K else None)
-    flat, treedef = jax.tree_util.tree_flatten_with_path(template)
-    leaves = [jnp.asarray(z[jax.tree_util.keystr(k)], dtype=v.dtype) for k, v in flat]
+    """(params, config, extra) saved by save_engagement.
+
+    Raises:
+        InputError: naming the file, if it is not such a file (unreadable, not
+            an .npz, a missing leaf or a damaged config).
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["__meta__"]))
+            config = SimConfig(**meta.pop("config"))
+            K = config.target_profile_points
+            template = EngagementParams.make(
+                target=TargetSpec.make(profile=np.zeros((K, 3))) if K else None)
+            flat, treedef = jax.tree_util.tree_flatten_with_path(template)
+            leaves = [jnp.asarray(z[jax.tree_util.keystr(k)], dtype=v.dtype) for k, v in flat]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile) as exc:
+        raise InputError(f"--rerun: {str(path)!r} is not an engagement saved by jaxguide "
+                         f"falsify ({type(exc).__name__}: {exc}); allowed: a worst_*.npz") from None
     return jax.tree_util.tree_unflatten(treedef, leaves), config, meta
 
 

@@ -75,7 +75,10 @@ def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_
     """Re-simulate engagements (rows of the results table) with their trajectories.
 
     Rows run in fixed-shape batches of ``chunk`` (the last one padded), so
-    every call with the same ``sample_dt`` reuses one compiled function.
+    every call with the same ``sample_dt`` reuses one compiled function.  The
+    metrics come from the sweep's metrics-only program (bit for bit the stored
+    rows), the trajectories from the recording program (see
+    :func:`jaxguide.sim.trajectory.run_single`).
 
     Returns:
         ``(metrics, trajs)``: a DataFrame of the re-simulated metrics (index of
@@ -86,12 +89,14 @@ def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_
     st = run_study_of(run)
     stride = max(1, int(round(sample_dt / st.dt)))
     cfg = run_config(run, save_stride=stride, study=st)
+    metrics_cfg = dataclasses.replace(cfg, save_stride=None)
     mparts, trajs = [], []
     for lo, hi, idx in batches(len(rows), chunk):
         part, padded = rows.iloc[lo:hi], rows.iloc[idx]
         params = params_from_table(padded)
         keys = engagement_keys(st.seed, padded["id"].to_numpy())
-        m, traj = jax.block_until_ready(integrate.simulate_batch(keys, params, cfg))
+        m, _ = jax.block_until_ready(integrate.simulate_batch(keys, params, metrics_cfg))
+        _, traj = jax.block_until_ready(integrate.simulate_batch(keys, params, cfg))
         m = {k: np.asarray(v)[: len(part)] for k, v in m.items()}
         mparts.append(pd.DataFrame({k: m[k] for k in METRIC_NAMES}, index=part.index))
         traj = {k: np.asarray(v) for k, v in traj.items()}
@@ -147,5 +152,9 @@ def pin_study(raw: dict, axis_values: dict, samples: int, seed: int) -> dict:
 
 
 def holdout_run(run: Run, axis_values: dict, n: int, seed: int) -> pd.DataFrame:
-    """Fresh samples of one grid cell (the study pinned to it), run in memory."""
+    """Fresh samples of one grid cell (the study pinned to it), run in memory.
+
+    With the study's own chunk, so the program is the sweep's: loaded from the
+    CLI's persistent compilation cache instead of compiled again.
+    """
     return run_plan(expand(load_study(pin_study(run.study, axis_values, n, seed))), out=None)

@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from jaxguide.analysis.cells import nonfinite_mask
+from jaxguide.analysis.cells import nonfinite_mask, ss_evaluated
 from jaxguide.study.rundir import Run
 
 
@@ -61,10 +61,13 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
     (starting at ``window`` s) starts.
 
     Returns the ``ss_bound`` entry of the report's summary: ``table`` (one row per
-    bound), ``printed_fail_cells`` / ``corrected_fail_cells``, the fractions, and
-    the counts of zero / undefined bounds.
+    bound), ``printed_fail_cells`` / ``corrected_fail_cells``, the fractions (None
+    when nothing was evaluated), ``not_evaluated`` (finite engagements whose ε_ss
+    window was empty, ``ss_fraction × n_steps < 1``: counted apart, neither
+    holding nor failing), and the counts of zero / undefined bounds.
     """
     finite = ~nonfinite_mask(df)
+    evaluated = ss_evaluated(df)
     settled = pd.Series(True, index=df.index)
     if window is not None:
         settled = pd.Series(reaching_time_estimate(df) < window, index=df.index)
@@ -74,9 +77,10 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
             out[key] = []
             continue
         bound = pd.to_numeric(df[bcol], errors="coerce") if bcol in df else pd.Series(0.0, index=df.index)
-        applicable = finite & bound.notna()
+        applicable = evaluated & bound.notna()
         holds = df.loc[applicable, col].astype(bool)
         row = {"bound": label, "finite engagements": int(finite.sum()),
+               "not evaluated": int((finite & ~evaluated).sum()),
                "bound defined": int(applicable.sum()),
                "fraction holds": float(holds.mean()) if len(holds) else math.nan,
                "fails": int((~holds).sum())}
@@ -90,6 +94,7 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
         out[key] = sorted(int(c) for c in bad["cell"].unique()) if "cell" in bad else []
         out[f"{label}_holds_fraction"] = float(holds.mean()) if len(holds) else None
     out["table"] = table
+    out["not_evaluated"] = int((finite & ~evaluated).sum())
     if window is not None:
         out["window_start_s"] = window
         out["not_reached"] = int((finite & ~settled).sum())

@@ -22,6 +22,7 @@ import optax
 import pandas as pd
 
 from jaxguide.analysis.worst_case import ADAM, broadcast_params, rollout, with_profile
+from jaxguide.model import metrics
 from jaxguide.model.params import EngagementParams, SimConfig
 from jaxguide.sim import simulate as integrate
 
@@ -119,7 +120,7 @@ def _tune_objective(logg, params, config, names, temperature, batch_temperature,
         pen = 0.0
         if effort_budget is not None:
             pen = effort_weight * jnp.maximum(effort / effort_budget - 1.0, 0.0) ** 2
-        return worst - pen, (worst, effort, jnp.min(m["margin_min"]))
+        return worst - pen, (worst, effort, {k: m[k] for k in ("margin_min", "nonfinite")})
 
     (val, aux), g = jax.value_and_grad(obj, has_aux=True)(logg)
     return val, aux, g
@@ -146,8 +147,8 @@ def tune_gains(params: EngagementParams, config: SimConfig, steps: int = 20, lr:
         ``(history, gains)``: a DataFrame with one row per evaluated iterate (step
         0 … ``steps``; the last is evaluated, not updated) and columns ``step``, the
         gains, ``soft_margin`` (batch soft-min), ``effort`` (batch mean),
-        ``objective``, ``margin_min`` (exact, worst over the batch), ``grad_norm``; and
-        the dict of the final gains (iterate ``steps``).
+        ``objective``, ``margin_min`` (exact, worst over the batch; −inf if a run
+        diverged), ``grad_norm``; and the dict of the final gains (iterate ``steps``).
     """
     names = tuple(names)
     bad = [n for n in names if n not in TUNE_NAMES]
@@ -171,7 +172,8 @@ def tune_gains(params: EngagementParams, config: SimConfig, steps: int = 20, lr:
         gains = np.exp(np.asarray(x))
         rows.append(dict(step=i, **{k: float(gv) for k, gv in zip(names, gains)},
                          soft_margin=float(soft), effort=float(effort), objective=float(val),
-                         margin_min=float(mmin), grad_norm=float(jnp.linalg.norm(g))))
+                         margin_min=float(metrics.compared_margin(jax.device_get(mmin)).min()),
+                         grad_norm=float(jnp.linalg.norm(g))))
         if i == steps:
             break
         # ascend J: Adam descends −J (the update of −g is the negated update of g)

@@ -132,14 +132,14 @@ def evaluate(units, params: EngagementParams, config: SimConfig, temperature: fl
 @functools.partial(jax.jit, static_argnames=("config", "temperature"))
 def soft_margin_and_grad(theta, params: EngagementParams, config: SimConfig,
                          temperature: float = 0.05):
-    """(soft, exact margin_min, ∂soft/∂θ) for a batch θ of shape (B, K, 3)."""
+    """(soft, exact margin_min, nonfinite, ∂soft/∂θ) for a batch θ of shape (B, K, 3)."""
     def loss(th):
         p = with_profile(broadcast_params(params, th.shape[0]), jnp.tanh(th))
         soft, m = rollout(integrate.to_soa(p), config, temperature)
-        return jnp.sum(soft), (soft, m["margin_min"])
+        return jnp.sum(soft), (soft, m["margin_min"], m["nonfinite"])
 
-    (_, (soft, exact)), g = jax.value_and_grad(loss, has_aux=True)(theta)
-    return soft, exact, g
+    (_, (soft, exact, nonfinite)), g = jax.value_and_grad(loss, has_aux=True)(theta)
+    return soft, exact, nonfinite, g
 
 
 DEFAULT_CHUNK = 256
@@ -148,14 +148,15 @@ DEFAULT_CHUNK = 256
 def evaluate_chunked(units: np.ndarray, params, config, temperature=0.05, chunk: int | None = None):
     """:func:`evaluate` in batches of ``chunk`` (default :data:`DEFAULT_CHUNK`) profiles, the
     last one padded (:func:`jaxguide.sim.batching.batches`), so one compilation serves every
-    call; numpy (soft, exact) margins."""
+    call; numpy (soft, exact) margins, the exact one −inf for a non-finite run
+    (:func:`jaxguide.model.metrics.compared_margin`: a diverged run is a failure)."""
     units = np.asarray(units)
     fdt = jnp.result_type(float)
     soft, exact = [], []
     for lo, hi, idx in batches(units.shape[0], chunk or DEFAULT_CHUNK):
         s, m = evaluate(jnp.asarray(units[idx], fdt), params, config, temperature)
         soft.append(np.asarray(s)[:hi - lo])
-        exact.append(np.asarray(m["margin_min"])[:hi - lo])
+        exact.append(metrics.compared_margin(jax.device_get(m))[:hi - lo])
     return np.concatenate(soft), np.concatenate(exact)
 
 
@@ -197,8 +198,8 @@ def gradient_search(params, config, starts: int = 16, iters: int = 30, lr: float
     state = opt.init(theta)
     best, best_u, hist, n_viol = np.inf, None, [], 0
     for _ in range(iters):
-        soft, exact, g = soft_margin_and_grad(theta, params, config, temperature)
-        exact = np.asarray(exact)
+        soft, exact, nonf, g = soft_margin_and_grad(theta, params, config, temperature)
+        exact = metrics.compared_margin(dict(margin_min=exact, nonfinite=nonf))
         n_viol += int(np.sum(exact <= 0))
         j = int(np.nanargmin(exact))
         if exact[j] < best:

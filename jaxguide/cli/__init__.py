@@ -12,12 +12,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 
+from jaxguide import __version__
+
 COMMAND_MODULES = ("jaxguide.cli.simulate", "jaxguide.cli.reproduce", "jaxguide.cli.sweep",
                    "jaxguide.cli.rerun", "jaxguide.cli.report", "jaxguide.cli.bench",
-                   "jaxguide.cli.falsify")
+                   "jaxguide.cli.falsify", "jaxguide.cli.sensitivity", "jaxguide.cli.certify",
+                   "jaxguide.cli.map")
 
 
 def _enable_x64_early(argv) -> None:
@@ -28,19 +32,82 @@ def _enable_x64_early(argv) -> None:
         jax.config.update("jax_enable_x64", True)
 
 
+#: JAX programs compiling faster than this are not worth a cache file (s).
+CACHE_MIN_COMPILE_S = 0.2
+
+
+def compile_cache_dir() -> str | None:
+    """The directory of JAX's persistent compilation cache for this command (None: off).
+
+    ``JAXGUIDE_COMPILE_CACHE``: unset = ``$XDG_CACHE_HOME/jaxguide/jax`` (default
+    ``~/.cache/jaxguide/jax``); ``0``/``off`` = no cache; anything else = that directory.
+    A ``JAX_COMPILATION_CACHE_DIR`` of the user's own wins (JAX reads it itself).
+    """
+    v = os.environ.get("JAXGUIDE_COMPILE_CACHE", "").strip()
+    if v.lower() in ("0", "off", "no", "false") or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    if v:
+        return v
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxguide", "jax")
+
+
+def _enable_compile_cache() -> None:
+    # Set by the command, never at library import (a library must not change global
+    # config): a second sweep / resume / rerun / report of the same shape loads its
+    # compiled programs from disk instead of compiling them again (README, "Throughput").
+    path = compile_cache_dir()
+    if path is None:
+        return
+    import jax  # lazy: after argument parsing, so --help does not import JAX
+
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions as written (plain text: reST ``literals`` lose their backticks) and
+    every option's default appended to its help unless the help already states it."""
+
+    def _format_text(self, text):
+        return super()._format_text(text.replace("``", ""))
+
+    def _get_help_string(self, action):
+        text = (action.help or "").replace("``", "")
+        if "default" in text.lower() or action.default is argparse.SUPPRESS:
+            return text
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            return f"{text} (default: {'on' if action.default else 'off'})"
+        if action.option_strings and action.default is None and not action.required:
+            return f"{text} (default: none)"
+        if action.option_strings and not action.required:
+            return f"{text} (default: %(default)s)"
+        return text
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaxguide", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(
+        prog="jaxguide", formatter_class=HelpFormatter,
+        description="Monte Carlo robustness analysis of the 3D flexible target-enclosing\n"
+                    "guidance law (barrier-Lyapunov safety): simulate, sweep, report.",
+        epilog="Run 'jaxguide COMMAND --help' for a command's options.  Invalid input: one\n"
+               "line on stderr naming the field and its allowed range, exit status 2.")
+    parser.add_argument("--version", action="version", version=f"jaxguide {__version__}",
+                        help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    for p in sub.choices.values():
+        p.formatter_class = HelpFormatter
     return parser
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    _enable_x64_early(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv)     # --help and argument errors exit here, before JAX
+    _enable_x64_early(argv)
+    _enable_compile_cache()
     from jaxguide.sim.validation import GuaranteeWarning, InputError  # lazy: keeps --help fast
 
     warnings.simplefilter("always", GuaranteeWarning)
@@ -48,7 +115,8 @@ def main(argv=None) -> int:
     try:
         return int(args.func(args) or 0)
     except InputError as exc:
-        print(f"jaxguide: error: {exc}", file=sys.stderr)
+        msg = " ".join(str(exc).splitlines())   # one line, whatever a library message held
+        print(f"jaxguide: error: {msg}", file=sys.stderr)
         return 2
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from pathlib import Path
 
 
 def input_error(message: str) -> Exception:
@@ -36,17 +38,83 @@ def _finite(flag: str, v: float, allowed: str) -> None:
         raise input_error(f"{flag}: {v!r} is not a finite number; allowed: {allowed}")
 
 
-def check_dt_tf(dt: float, tf: float) -> None:
-    """--dt > 0 and --tf >= dt, both finite."""
+def check_dt_tf(dt: float, tf: float) -> int:
+    """--dt > 0 and --tf >= dt, both finite, at most MAX_STEPS steps; returns the steps."""
+    from jaxguide.sim import validation  # lazy: keeps --help fast (imports JAX)
+
     _finite("--dt", dt, "dt > 0 s")
     if dt <= 0:
         raise out_of_range("--dt", f"{dt:g}", "dt > 0 s")
     _finite("--tf", tf, "tf > 0 s")
     if tf <= 0:
         raise out_of_range("--tf", f"{tf:g}", "tf > 0 s")
-    if round(tf / dt) < 1:
-        raise input_error(f"--tf: {tf:g} s is shorter than one step of dt = {dt:g} s; "
-                          "allowed: tf >= dt")
+    return validation.n_steps(tf, dt, "--tf", "--dt")
+
+
+def check_number(flag: str, value: float, lo: float, hi: float = math.inf,
+                 lo_open: bool = True, unit: str = "") -> float:
+    """A finite float flag in (lo, hi] (lo_open) or [lo, hi]."""
+    allowed = f"{'>' if lo_open else '>='} {lo:g}" + (f" and <= {hi:g}" if hi < math.inf else "")
+    allowed += f" {unit}" if unit else ""
+    _finite(flag, value, allowed)
+    if value < lo or (lo_open and value == lo) or value > hi:
+        raise out_of_range(flag, f"{value:g}", allowed)
+    return float(value)
+
+
+def check_int(flag: str, value: int, lo: int = 0, hi: int | None = None) -> int:
+    """An integer flag in [lo, hi] (hi None: no upper limit)."""
+    if value < lo or (hi is not None and value > hi):
+        raise out_of_range(flag, value, f">= {lo}" if hi is None
+                           else f"{lo} <= {flag.lstrip('-')} <= {hi}")
+    return int(value)
+
+
+SEED_LIMIT = 2**31 - 1   # the study files' seed range, [0, 2**31)
+
+
+def check_seed(flag: str, value: int) -> int:
+    """A seed in [0, 2**31)."""
+    return check_int(flag, value, 0, SEED_LIMIT)
+
+
+def check_devices(flag: str, value: int | None) -> int | None:
+    """A device count between 1 and the number of CPU cores (one host device per core)."""
+    if value is None:
+        return None
+    return check_int(flag, value, 1, os.cpu_count() or 1)
+
+
+def check_out(flag: str, path) -> Path:
+    """An output directory that can be created or written, checked before any computation.
+
+    Nothing is created here: an existing path must be a writable directory; a
+    new one needs its nearest existing parent to be a writable directory.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise input_error(f"{flag}: {str(p)!r} exists and is not a directory; allowed: a new "
+                          "or existing writable directory")
+    probe = p
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise input_error(f"{flag}: {str(probe)!r} is not a directory, so {str(p)!r} cannot be "
+                          "created; allowed: a new or existing writable directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise input_error(f"{flag}: {str(probe)!r} is not writable; allowed: a new or existing "
+                          "writable directory")
+    return p
+
+
+def check_file(flag: str, path) -> Path:
+    """An existing, readable file."""
+    p = Path(path)
+    if not p.is_file() or not os.access(p, os.R_OK):
+        raise input_error(f"{flag}: {str(p)!r} is not a readable file; allowed: an existing file")
+    return p
 
 
 def check_choice(flag: str, value: str, allowed, fold=str.lower) -> str:
@@ -88,7 +156,10 @@ def guidance_steps(guidance_dt: float | None, dt: float) -> int:
 
 def check_vec3(flag: str, s: str) -> tuple[float, float, float]:
     """One or three comma-separated numbers >= 0 (one is repeated three times)."""
-    parts = [float(x) for x in s.split(",")]
+    try:
+        parts = [float(x) for x in s.split(",")]
+    except ValueError:
+        parts = []
     if len(parts) == 1:
         parts = parts * 3
     if len(parts) != 3 or not all(math.isfinite(x) and x >= 0 for x in parts):

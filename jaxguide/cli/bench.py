@@ -8,7 +8,6 @@ with the exact sign) and prints the rate; --json prints one JSON object.
 from __future__ import annotations
 
 import json
-import math
 
 from jaxguide.cli import args as checks
 
@@ -28,15 +27,21 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+# Memory of one engagement of the benchmark batch, float32 (twice that in float64): peak
+# RSS grew by 55 MiB from 2,000 to 40,000 engagements (1.5 KiB each), rounded up.
+BYTES_PER_ENGAGEMENT = 2048
+
+
 def run(args) -> int:
-    checks.check_min("batch", args.batch)
-    if not (math.isfinite(args.dt) and args.dt > 0):
-        raise checks.out_of_range("dt", repr(args.dt), "dt > 0 s")
-    if not (math.isfinite(args.tf) and args.tf >= args.dt):
-        raise checks.out_of_range("tf", repr(args.tf), "tf >= dt")
-    checks.check_min("repeats", args.repeats)
-    if args.devices is not None:
-        checks.check_min("devices", args.devices)
+    checks.check_min("--batch", args.batch)
+    n_steps = checks.check_dt_tf(args.dt, args.tf)
+    checks.check_min("--repeats", args.repeats)
+    checks.check_devices("--devices", args.devices)
+    from jaxguide.sim import validation  # lazy: keeps --help and argument errors fast
+
+    validation.check_memory("--batch", args.batch * BYTES_PER_ENGAGEMENT * (2 if args.x64 else 1),
+                            f"a batch of {args.batch} engagements",
+                            "a batch that fits in memory (about 2 KiB per engagement)")
     from jaxguide.sim import workload as bench  # lazy: keeps --help and argument errors fast
 
     bench.configure_cpu_devices(args.devices)  # no effect once the backend is up
@@ -45,7 +50,6 @@ def run(args) -> int:
     devices = jax.local_devices()
     if args.devices is not None:
         devices = devices[: args.devices]
-    n_steps = max(1, int(round(args.tf / args.dt)))
     res = bench.measure(args.batch, n_steps, args.dt, repeats=args.repeats, devices=devices)
     if args.flops:
         res["step_cost"] = bench.step_cost(min(args.batch, 1024), args.dt)

@@ -35,61 +35,102 @@ def register(sub) -> None:
     p = sub.add_parser("falsify", help="worst-case target maneuver search (gradient vs gradient-free)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("study", nargs="?", help="study TOML (its base engagement); else --scenario")
-    p.add_argument("--scenario", default="MT")
-    p.add_argument("--plant", default="kinematic")
-    p.add_argument("--amax", default="1,3,3", help="target body-frame bounds (r,gamma,chi) m/s^2")
-    p.add_argument("--K2", type=float, default=None, help="override the sliding gain K2")
-    p.add_argument("--b", type=float, default=None, help="override the outer bound b")
-    p.add_argument("--phi", type=float, default=0.0)
-    p.add_argument("--points", type=int, default=10, help="control points K per channel")
-    p.add_argument("--tf", type=float, default=30.0)
-    p.add_argument("--dt", type=float, default=0.01)
-    p.add_argument("--starts", type=int, default=16)
-    p.add_argument("--iters", type=int, default=30)
-    p.add_argument("--lr", type=float, default=0.3)
+    p.add_argument("--scenario", default="MT", metavar="{ST,CVT,MT}",
+                   help="paper scenario of the base engagement (without STUDY)")
+    p.add_argument("--plant", default="kinematic",
+                   help="plant: kinematic, uncertain, lagged or quadrotor")
+    p.add_argument("--amax", default="1,3,3", help="target body-frame acceleration bounds r,gamma,chi, m/s^2")
+    p.add_argument("--K2", type=float, default=None, help="override the sliding gain K2, m/s^2 (default: the scenario's)")
+    p.add_argument("--b", type=float, default=None, help="override the outer bound b, m (default: the scenario's)")
+    p.add_argument("--phi", type=float, default=0.0,
+                   help="boundary-layer width of sat(z/phi), m/s; 0 = exact sign")
+    p.add_argument("--points", type=int, default=10, help="control points K per channel of the maneuver profile")
+    p.add_argument("--tf", type=float, default=30.0, help="simulated time, s")
+    p.add_argument("--dt", type=float, default=0.01, help="integration step, s")
+    p.add_argument("--starts", type=int, default=16,
+                   help="parallel starts of the gradient search")
+    p.add_argument("--iters", type=int, default=30,
+                   help="optimizer iterations per start")
+    p.add_argument("--lr", type=float, default=0.3,
+                   help="Adam step of the search (on the unit profile)")
     p.add_argument("--temperature", type=float, default=0.05, help="soft-min temperature, m")
     p.add_argument("--grad-cost", default="3",
                    help="simulations one gradient evaluation counts as, or 'measured'")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the starts and the samples")
     p.add_argument("--init", default="vertices", choices=("uniform", "vertices"),
                    help="gradient starts: uniform in the box or random bang-bang vertices")
     p.add_argument("--is", dest="is_n", type=int, default=0,
-                   help="also estimate P(violation) by IS and plain MC with this many samples each")
+                   help="also estimate P(violation) by IS and plain MC with this many samples each "
+                        "(0 = no)")
     p.add_argument("--rerun", default=None, help="a saved worst_*.npz: re-simulate it into --out")
     p.add_argument("--tune-gains", action="store_true",
                    help="tune the gains by gradient ascent of the soft margin (writes tuning.csv)")
-    p.add_argument("--tune-steps", type=int, default=20)
+    p.add_argument("--tune-steps", type=int, default=20, help="Adam steps of the gain tuning")
     p.add_argument("--tune-lr", type=float, default=0.05, help="Adam step on the log-gains")
     p.add_argument("--tune-names", default="K1,K2", help="comma-separated gains to tune")
     p.add_argument("--tune-batch", type=int, default=4,
                    help="engagements in the worst-case batch (zero maneuver + random bang-bang)")
     p.add_argument("--effort-budget", type=float, default=None,
                    help="mean effort above which a penalty applies (default: none)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     p.set_defaults(func=run)
+
+
+def _check_search(args) -> tuple:
+    """The search's flags, each refused with its allowed range before anything is computed."""
+    from jaxguide.model.plants import PLANT_CHOICES  # lazy: keeps --help fast (imports JAX)
+    from jaxguide.model.scenarios import SCENARIOS  # lazy: keeps --help fast
+
+    if args.study:
+        checks.check_file("STUDY", args.study)
+    else:
+        args.scenario = checks.check_choice("--scenario", args.scenario, SCENARIOS)
+        args.plant = checks.check_choice("--plant", args.plant, PLANT_CHOICES)
+    for flag in ("points", "starts", "iters"):
+        checks.check_int(f"--{flag}", getattr(args, flag), 1)
+    checks.check_int("--is", args.is_n, 0)
+    checks.check_seed("--seed", args.seed)
+    checks.check_dt_tf(args.dt, args.tf)
+    checks.check_phi(args.phi)
+    for flag, value in (("--K2", args.K2), ("--b", args.b)):
+        if value is not None:
+            checks.check_number(flag, value, 0.0)
+    checks.check_number("--lr", args.lr, 0.0)
+    checks.check_number("--temperature", args.temperature, 0.0, unit="m")
+    if args.grad_cost != "measured":
+        try:
+            cost = float(args.grad_cost)
+        except ValueError:
+            raise checks.input_error(f"--grad-cost: {args.grad_cost!r}; allowed: a number > 0 "
+                                     "or 'measured'") from None
+        checks.check_number("--grad-cost", cost, 0.0)
+    return checks.check_vec3("--amax", args.amax)
 
 
 def _check(args) -> tuple:
     """The search's and the tuning's flags checked, in the order the command reports them."""
-    if args.points < 1 or args.starts < 1 or args.iters < 1:
-        raise checks.input_error("--points, --starts, --iters: allowed: >= 1")
-    amax = checks.check_vec3("--amax", args.amax)
+    amax = _check_search(args)
     if not args.tune_gains:
         return amax, ()
     from jaxguide.analysis.tuning import TUNE_NAMES  # lazy: keeps --help fast (imports JAX)
 
-    if args.tune_steps < 0 or args.tune_batch < 1:
-        raise checks.input_error("--tune-steps: allowed: >= 0; --tune-batch: allowed: >= 1")
+    checks.check_int("--tune-steps", args.tune_steps, 0)
+    checks.check_int("--tune-batch", args.tune_batch, 1)
+    checks.check_number("--tune-lr", args.tune_lr, 0.0)
     names = checks.check_names("--tune-names", args.tune_names, TUNE_NAMES)
-    if args.effort_budget is not None and not args.effort_budget > 0:
-        raise checks.input_error(f"--effort-budget: {args.effort_budget:g}; allowed: > 0")
+    if args.effort_budget is not None:
+        checks.check_number("--effort-budget", args.effort_budget, 0.0)
     return amax, names
 
 
 def run(args) -> int:
+    checks.check_out("--out", args.out)
     from jaxguide.analysis import falsify_run, rerun  # lazy: keeps --help fast (imports JAX)
+    from jaxguide.sim import validation  # lazy: keeps --help fast
 
     if args.rerun:
+        params, config, _ = rerun.load_engagement(checks.check_file("--rerun", args.rerun))
+        validation.validate(params, config, warn=False)
         m = rerun.rerun_saved(args.rerun, args.out)
         print(json.dumps({k: m[k] for k in ("margin_min", "violated", "t_violation", "nonfinite")}))
         return 0
@@ -97,6 +138,7 @@ def run(args) -> int:
     params, config = falsify_run.base_engagement(args.study, args.scenario, args.plant, amax,
                                                  args.points, args.tf, args.dt, args.phi,
                                                  args.K2, args.b)
+    validation.validate(params, config, warn=False)   # the engagement as a whole, before compute
     if args.tune_gains:
         hist, gains, path = falsify_run.run_tuning(
             params, config, args.out, steps=args.tune_steps, lr=args.tune_lr, names=names,

@@ -25,16 +25,22 @@ def cmd_report(args) -> int:
         raise checks.out_of_range("--confidence", f"{args.confidence:g}", "0 < c < 1")
     if not (0.0 < args.target_p < 1.0) or math.isnan(args.target_p):
         raise checks.out_of_range("--target-p", f"{args.target_p:g}", "0 < p < 1")
-    if not (args.conv_tol > 0):
-        raise checks.out_of_range("--conv-tol", f"{args.conv_tol:g}", "> 0")
+    if not (args.conv_tol > 0) or math.isinf(args.conv_tol):
+        raise checks.out_of_range("--conv-tol", f"{args.conv_tol:g}", "> 0, finite")
+    cells = checks.check_int("--holdout-cells", args.holdout_cells, 1)
+    if args.holdout_seed is not None:
+        checks.check_seed("--holdout-seed", args.holdout_seed)
+    checks.check_out("--out", args.out if args.out is not None else run_dir / "report")
     from jaxguide.analysis import report  # lazy: keeps --help and argument errors fast
 
     summary = report.build_report(run_dir, args.out, worst=worst, holdout=holdout,
                                   confidence=args.confidence, target_p=args.target_p,
                                   conv_samples=conv, conv_tol=args.conv_tol,
-                                  holdout_cells=max(1, args.holdout_cells),
+                                  holdout_cells=cells,
                                   holdout_seed=args.holdout_seed, rerun=not args.no_rerun,
-                                  sensitivities=not args.no_sensitivities)
+                                  sensitivities=not args.no_sensitivities,
+                                  fig_format=args.format,
+                                  progress=None if args.quiet else report.phase_progress())
     o = summary["overall"]
     print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
           f"{args.confidence:.0%} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
@@ -75,6 +81,10 @@ def register(subparsers) -> None:
     p.add_argument("--no-rerun", action="store_true",
                    help="no re-simulation (no trajectories, no convergence time)")
     p.add_argument("--no-sensitivities", action="store_true",
-                   help="leave out the gain sensitivities (reverse-mode derivatives of "
+                   help="leave out the gain sensitivities (forward-mode derivatives of "
                         "margin_min and eps_ss of one engagement of the recommended cell)")
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
+                   help="format of the figures in figures/ (png at 150 dpi, svg or pdf; "
+                        "report.html embeds png or svg)")
+    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     p.set_defaults(func=cmd_report)

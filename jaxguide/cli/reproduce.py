@@ -16,6 +16,7 @@ def cmd_reproduce(args) -> int:
 
     tf = checks.paper_tf(args.tf)
     checks.check_dt_tf(args.dt, tf)
+    checks.check_out("--out", args.out)
     law = checks.check_choice("--law", args.law, reproduce.LAWS + ("both",))
     laws = reproduce.LAWS if law == "both" else (law,)
     integrator = checks.check_choice("--integrator", args.integrator, reproduce.INTEGRATORS)

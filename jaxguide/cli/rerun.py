@@ -9,11 +9,16 @@ rerun DIR --id N --out DIR2
 
 from __future__ import annotations
 
+from jaxguide.cli import args as checks
+
 
 def cmd_rerun(args) -> int:
+    checks.check_int("--id", args.id, 0)
+    checks.check_out("--out", args.out)
     from jaxguide.analysis import rerun  # lazy: keeps --help fast (imports JAX)
 
-    doc = rerun.rerun_sweep_engagement(args.run_dir, args.id, args.out, figures=not args.no_figures)
+    doc = rerun.rerun_sweep_engagement(args.run_dir, args.id, args.out, figures=not args.no_figures,
+                                       fig_format=args.format)
     cmp = doc["comparison"]
     print(f"rerun: engagement {args.id} ({doc['status']}) -> {args.out}")
     if cmp["equal"] == "bitwise":
@@ -27,10 +32,13 @@ def cmd_rerun(args) -> int:
 
 
 def register(subparsers) -> None:
-    r = subparsers.add_parser("rerun", help="re-simulate one engagement of a sweep with its trajectory")
+    r = subparsers.add_parser("rerun", help="re-simulate one engagement of a sweep with its trajectory",
+                              description=__doc__.split("\n\n", 1)[1])
     r.add_argument("run_dir", help="a run directory written by 'jaxguide sweep'")
     r.add_argument("--id", type=int, required=True, help="engagement id")
     r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--no-figures", action="store_true", help="skip the PNGs")
+    r.add_argument("--no-figures", action="store_true", help="skip the figures")
+    r.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
+                   help="format of the three figures (png at 150 dpi, svg or pdf)")
     r.add_argument("--x64", action="store_true", help="float64 (must match the sweep)")
     r.set_defaults(func=cmd_rerun)

@@ -15,23 +15,26 @@ from jaxguide.cli import args as checks
 
 def cmd_simulate(args) -> int:
     from jaxguide.analysis import reproduce  # lazy: keeps --help fast (imports JAX)
+    from jaxguide.model.params import HOLD_CHOICES  # lazy: keeps --help fast
     from jaxguide.model.plants import PLANT_CHOICES  # lazy: keeps --help fast
     from jaxguide.model.scenarios import SCENARIOS  # lazy: keeps --help fast
     from jaxguide.sim import sitl  # lazy: keeps --help fast
 
     tf = checks.paper_tf(args.tf)
     checks.check_dt_tf(args.dt, tf)
+    checks.check_out("--out", args.out)
     scenario = checks.check_choice("--scenario", args.scenario, SCENARIOS)
     plant = checks.check_choice("--plant", args.plant, PLANT_CHOICES)
     law = checks.check_choice("--law", args.law, reproduce.LAWS)
     integrator = checks.check_choice("--integrator", args.integrator, reproduce.INTEGRATORS)
+    hold = checks.check_choice("--hold", args.hold, HOLD_CHOICES)
     quad = plant == "quadrotor"   # P-SITL-like defaults: 20 Hz, phi = 0.5, g tan(tilt_max)
     phi = checks.check_phi((sitl.SITL_PHI if quad else 0.0) if args.phi is None else args.phi)
     amax = checks.check_amax(sitl.sitl_a_lat_max() if (quad and args.amax is None) else args.amax)
     gdt = sitl.SITL_GUIDANCE_DT if (quad and args.guidance_dt is None) else args.guidance_dt
     steps = checks.guidance_steps(gdt, args.dt)
     res = reproduce.simulate_scenario(scenario, plant, args.out, args.dt, tf, law, integrator,
-                                      phi, amax, steps)
+                                      phi, amax, steps, hold=hold, fig_format=args.format)
     print(res.line + f" -> {res.out}")
     return 0
 
@@ -56,6 +59,12 @@ def register(subparsers) -> None:
                    help="lateral-acceleration limit ||(a^gamma, a^chi)||, m/s^2 (default none)")
     p.add_argument("--guidance-dt", type=float, default=None, metavar="H",
                    help="zero-order-hold guidance period, s, a multiple of --dt (default every step)")
+    p.add_argument("--hold", default="inertial", metavar="{inertial,turning,body}",
+                   help="how the lateral command is held between guidance updates: inertial "
+                        "vector (multirotor set-point, default), turning with the velocity "
+                        "(constant-bank turn) or body components re-expressed every step")
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
+                   help="format of the three figures (png at 150 dpi, svg or pdf)")
     checks.add_run_options(p)
     p.set_defaults(func=cmd_simulate)
 

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from jaxguide.model import disturbances, frames, targets
+from jaxguide.model import frames, targets
 from jaxguide.model.frames import dot, norm
 from jaxguide.model.guidance import GuidanceInputs
 from jaxguide.model.params import EngagementParams
@@ -82,6 +82,9 @@ class Actuation(NamedTuple):
 
     radial: jnp.ndarray    # (,) magnitude along the velocity
     lateral: jnp.ndarray   # (3,) inertial vector normal to the velocity at hold time
+    # (3,) turn vector X₀ × L of a lateral command L held as a constant-bank turn
+    # (SimConfig.hold = "turning", :func:`turning`); None: no turning part.
+    turn: jnp.ndarray | None = None
 
 
 def hold_body(acc_body, d: frames.Direction, frame: frames.LOSFrame) -> Actuation:
@@ -90,27 +93,37 @@ def hold_body(acc_body, d: frames.Direction, frame: frames.LOSFrame) -> Actuatio
     return Actuation(acc_body[0], lateral)
 
 
+def turning(lateral, v):
+    """Turn vector X₀ × L of a lateral vector L held at velocity v (``hold = "turning"``).
+
+    Its norm is |L| (L ⊥ X₀) and it is normal to the turn plane span(X₀, L); at a later
+    velocity X the held lateral acceleration is |L| · unit(turn × X) (:func:`actuate`):
+    normal to X, of constant magnitude, turning with the velocity at the rate it imposes
+    (a constant-bank turn: a circle of radius V²/|L|).
+    """
+    speed = norm(v)
+    X = v / jnp.where(speed > 0, speed, 1.0)
+    return frames.cross(X, lateral)
+
+
 def actuate(act: Actuation, v):
     """Inertial acceleration of a vehicle with velocity v under a held actuation."""
     speed = norm(v)
     X = v / jnp.where(speed > 0, speed, 1.0)
     lat = act.lateral - dot(act.lateral, X) * X
+    if act.turn is not None:
+        n = frames.cross(act.turn, X)
+        n_norm = norm(n)
+        lat = lat + n * (norm(act.turn) / jnp.where(n_norm > 0, n_norm, 1.0))
     return act.radial * X + lat
 
 
-def step_actuations(t_mid, s: EngagementState, g: Geometry, command_body,
-                    params: EngagementParams, target_draw, dist_draw):
-    """The held actuations of pursuer and target for the step starting at ``s``.
-
-    Pursuer: the held guidance command plus the disturbance, sampled at the
-    step's midpoint ``t_mid`` (second-order accurate for a smooth d(t)).
-    Target: its body-frame maneuver (piecewise constant on the step grid).
-    """
-    a_body_P = disturbances.achieved_acceleration(t_mid, command_body, params.disturbance, dist_draw)
+def target_actuation(s: EngagementState, g: Geometry, params: EngagementParams, target_draw):
+    """The target's held actuation for the step starting at ``s``: its body-frame maneuver
+    (piecewise constant on the step grid) in its current body axes."""
     _, X_T = frames.unit_velocity(s.v_T, g.frame)
     d_T = frames.direction_in_los(X_T, g.frame)
-    a_body_T = targets.body_acceleration(params.target, target_draw)
-    return hold_body(a_body_P, g.dir_P, g.frame), hold_body(a_body_T, d_T, g.frame)
+    return hold_body(targets.body_acceleration(params.target, target_draw), d_T, g.frame)
 
 
 def derivatives(t, s: EngagementState, act_P: Actuation, act_T: Actuation,

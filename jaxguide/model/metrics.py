@@ -4,7 +4,7 @@ Memory is O(1) in simulated time.  The names are an interface reused by the
 sweep tables and reports:
 
 eps_min, eps_max, eps_final, eps_ss (mean |ε| over the last ``ss_fraction``
-of the run), violated (ε left (−a, b) at any sample), t_violation (first such
+of the run; NaN when that window holds no finite sample: undefined, not 0), violated (ε left (−a, b) at any sample), t_violation (first such
 time, NaN if none), margin_min (min over time of min(b − ε, ε + a)), r_min,
 v_err_final (V_P − V_d at the end), a_r_peak, a_gamma_peak, a_chi_peak
 (peak |command| flown), effort (∫ J dt of the allocation cost), nonfinite
@@ -99,12 +99,23 @@ def finalize(acc: Accumulator) -> dict:
     """The metric dict (names in :data:`METRIC_NAMES`)."""
     return dict(
         eps_min=acc.eps_min, eps_max=acc.eps_max, eps_final=acc.eps_last,
-        eps_ss=acc.ss_sum / jnp.maximum(acc.ss_count, 1).astype(acc.ss_sum.dtype),
+        # an empty window (ss_fraction·n_steps < 1, or non-finite before it) is undefined
+        eps_ss=jnp.where(acc.ss_count > 0,
+                         acc.ss_sum / jnp.maximum(acc.ss_count, 1).astype(acc.ss_sum.dtype),
+                         jnp.nan),
         violated=acc.violated, t_violation=acc.t_violation, margin_min=acc.margin_min,
         r_min=acc.r_min, v_err_final=acc.v_err_last, a_r_peak=acc.a_r_peak,
         a_gamma_peak=acc.a_gamma_peak, a_chi_peak=acc.a_chi_peak, effort=acc.effort,
         nonfinite=acc.nonfinite,
     )
+
+
+def _flag(m, name) -> np.ndarray:
+    """A boolean metric as a bool array; a missing value (NaN) reads as True (no verdict)."""
+    v = np.asarray(m[name])
+    if v.dtype.kind == "f" or v.dtype == object:
+        return np.where(np.isnan(v.astype(float)), True, v.astype(bool))
+    return v.astype(bool)
 
 
 def failed(m):
@@ -115,9 +126,26 @@ def failed(m):
     verdict is not a success).  Every count of failures in jaxguide is a sum
     of this mask.
     """
-    def flag(name):
-        v = np.asarray(m[name])
-        return np.where(np.isnan(v.astype(float)), True, v.astype(bool)) if v.dtype.kind == "f" or v.dtype == object \
-            else v.astype(bool)
-    return flag("violated") | flag("nonfinite")
+    return _flag(m, "violated") | _flag(m, "nonfinite")
 
+
+def ss_evaluated(m) -> np.ndarray:
+    """True where the steady-state bound test was evaluated: the state stayed finite and the
+    ε_ss window held samples (``eps_ss`` is NaN, "not evaluated", when it was empty, e.g.
+    ``ss_fraction · n_steps < 1``).  Such an engagement neither holds nor fails a bound.
+    Without an ``eps_ss`` entry: every finite engagement."""
+    finite = ~_flag(m, "nonfinite")
+    return finite & ~np.isnan(np.asarray(m["eps_ss"], dtype=float)) if "eps_ss" in m else finite
+
+
+def compared_margin(m) -> np.ndarray:
+    """``margin_min`` as every comparison must see it: −inf where the state became non-finite
+    (or the margin is missing), so ``compared_margin(m) <= 0`` is exactly :func:`failed`
+    (or no margin at all).
+
+    The streaming metrics freeze at the last finite sample, so the stored
+    ``margin_min`` of a diverged run is the margin *before* it diverged: a
+    search or estimator comparing it would count the run as safe.
+    """
+    mm = np.asarray(m["margin_min"], dtype=float)
+    return np.where(_flag(m, "nonfinite") | np.isnan(mm), -np.inf, mm)

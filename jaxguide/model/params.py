@@ -201,17 +201,23 @@ class PlantSpec:
     kinematic plant ignores them.  Field ``EngagementParams.plant_spec``.  Defaults: a typical 1.5 kg quadrotor (table
     and sources in :mod:`jaxguide.sim.hifi`).
 
-    Lagged plant (body-frame (r, γ, χ) channels): ``tau`` first-order time
-    constant, s (0 = none); ``tau2`` optional second cascaded pole, s (0 =
-    first order); ``acc_max`` per-channel limit, m/s² (inf = none);
-    ``rate_max`` per-channel rate limit, m/s³ (inf = none).
+    Lagged plant (the inertial acceleration vector, :mod:`jaxguide.sim.hifi`): ``tau``
+    first-order time constant, s (0 = none); ``tau2`` optional second cascaded pole, s (0 =
+    first order); ``acc_max`` per body-channel clip of the command, m/s² (inf = none);
+    ``jerk_max`` limit on the norm of the lagged vector's rate, m/s³ (inf = none);
+    ``rate_max`` per-channel rate limit of the ``SimConfig.lag = "component"`` option, m/s³.
 
-    Quadrotor: ``mass`` kg; ``thrust_weight`` max thrust / weight; ``tilt_max``
-    rad; ``att_wn`` rad/s and ``att_zeta`` of the inner attitude loop;
-    ``drag`` linear drag coefficient, kg/s; ``drag_ff`` 0..1, the fraction of
-    the drag the velocity controller feeds forward (from ground velocity);
-    ``g`` m/s²; wind ``wind`` (xyz, m/s) + ``gust_amp ⊙ sin(gust_omega t)``
-    + bounded piecewise-constant ``gust_rand`` ⊙ u redrawn every ``gust_hold`` s.
+    Quadrotor (PX4 names and defaults: the table in :mod:`jaxguide.sim.hifi`): ``mass`` kg;
+    ``thrust_weight`` max thrust / weight (1/MPC_THR_HOVER); ``thr_min``, ``thr_max``
+    collective thrust limits as fractions of the max thrust (MPC_THR_MIN, MPC_THR_MAX);
+    ``tilt_max`` rad (MPC_TILTMAX_AIR); ``acc_decouple`` 1 = tilt from (a_x, a_y, g)
+    (MPC_ACC_DECOUPLE), 0 = from the full vector; attitude P gain ``att_p`` 1/s
+    (MC_ROLL_P = MC_PITCH_P), body-rate loop bandwidth ``rate_bw`` rad/s (inf = ideal rate
+    loop), body-rate limit ``att_rate_max`` rad/s (MC_ROLLRATE_MAX = MC_PITCHRATE_MAX);
+    ``drag`` linear drag coefficient, kg/s; ``drag_ff`` 0..1, the fraction of the drag fed
+    forward (0: an acceleration set-point gets none); ``g`` m/s²; wind ``wind`` (xyz, m/s) +
+    ``gust_amp ⊙ sin(gust_omega t)`` + bounded piecewise-constant ``gust_rand`` ⊙ u redrawn
+    every ``gust_hold`` s.
 
     Sensors: ``noise_r`` m, ``noise_ang`` rad (bounded uniform, per guidance
     sample); ``ab_alpha``, ``ab_beta`` gains of the alpha-beta filter;
@@ -221,12 +227,17 @@ class PlantSpec:
     tau: jax.Array
     tau2: jax.Array
     acc_max: jax.Array
+    jerk_max: jax.Array
     rate_max: jax.Array
     mass: jax.Array
     thrust_weight: jax.Array
+    thr_min: jax.Array
+    thr_max: jax.Array
     tilt_max: jax.Array
-    att_wn: jax.Array
-    att_zeta: jax.Array
+    acc_decouple: jax.Array
+    att_p: jax.Array
+    rate_bw: jax.Array
+    att_rate_max: jax.Array
     drag: jax.Array
     drag_ff: jax.Array
     g: jax.Array
@@ -242,17 +253,19 @@ class PlantSpec:
     delay: jax.Array
 
     @classmethod
-    def make(cls, tau=0.1, tau2=0.0, acc_max=np.inf, rate_max=np.inf, mass=1.5,
-             thrust_weight=2.0, tilt_max=np.deg2rad(45.0), att_wn=20.0, att_zeta=0.8,
-             drag=0.25, drag_ff=1.0, g=9.81, wind=0.0, gust_amp=0.0, gust_omega=1.0,
+    def make(cls, tau=0.1, tau2=0.0, acc_max=np.inf, jerk_max=np.inf, rate_max=np.inf,
+             mass=1.5, thrust_weight=2.0, thr_min=0.12, thr_max=1.0, tilt_max=np.deg2rad(45.0),
+             acc_decouple=1.0, att_p=6.5, rate_bw=40.0, att_rate_max=np.deg2rad(220.0),
+             drag=0.25, drag_ff=0.0, g=9.81, wind=0.0, gust_amp=0.0, gust_omega=1.0,
              gust_rand=0.0, gust_hold=1.0, noise_r=0.0, noise_ang=0.0, ab_alpha=0.5,
              ab_beta=0.2, delay=0) -> "PlantSpec":
-        return cls(_leaf(tau), _leaf(tau2), _vec3(acc_max), _vec3(rate_max), _leaf(mass),
-                   _leaf(thrust_weight), _leaf(tilt_max), _leaf(att_wn), _leaf(att_zeta),
-                   _leaf(drag), _leaf(drag_ff), _leaf(g), _vec3(wind), _vec3(gust_amp),
-                   _vec3(gust_omega), _vec3(gust_rand), _leaf(gust_hold), _leaf(noise_r),
-                   _leaf(noise_ang), _leaf(ab_alpha), _leaf(ab_beta),
-                   jnp.asarray(delay, dtype=jnp.int32))
+        scalars = (tau, tau2)
+        quad = (mass, thrust_weight, thr_min, thr_max, tilt_max, acc_decouple, att_p, rate_bw,
+                att_rate_max, drag, drag_ff, g)
+        return cls(*(_leaf(v) for v in scalars), _vec3(acc_max), _leaf(jerk_max), _vec3(rate_max),
+                   *(_leaf(v) for v in quad), _vec3(wind), _vec3(gust_amp), _vec3(gust_omega),
+                   _vec3(gust_rand), _leaf(gust_hold), _leaf(noise_r), _leaf(noise_ang),
+                   _leaf(ab_alpha), _leaf(ab_beta), jnp.asarray(delay, dtype=jnp.int32))
 
 
 @jax.tree_util.register_dataclass
@@ -298,6 +311,13 @@ Integrator = Literal["rk4", "euler"]
 PLANT_MODELS = ("kinematic", "lagged", "quadrotor")
 PlantModel = Literal["kinematic", "lagged", "quadrotor"]
 SensorModel = Literal["truth", "filtered"]
+# How a lateral command is held between guidance updates (SimConfig.hold,
+# jaxguide.model.engagement): a fixed inertial vector, a vector turning with the
+# velocity (constant-bank turn), or the body components re-expressed every step.
+HOLD_CHOICES = ("inertial", "turning", "body")
+HoldConvention = Literal["inertial", "turning", "body"]
+LAG_CHOICES = ("vector", "component")
+LagMode = Literal["vector", "component"]
 
 
 @dataclass(frozen=True)
@@ -326,6 +346,17 @@ class SimConfig:
             ``TargetSpec.profile[seg]`` (K equal segments of the run,
             ``seg = floor(K t / tf)``), a deterministic maneuver the
             worst-case search differentiates (:mod:`jaxguide.analysis.worst_case`).
+        hold: how the pursuer's lateral command is held between guidance updates, one of
+            :data:`HOLD_CHOICES`: ``"inertial"`` (default: the inertial vector of the
+            guidance instant, re-projected normal to the velocity — a multirotor's
+            acceleration set-point), ``"turning"`` (that vector turns with the velocity at
+            the rate it imposes, magnitude kept — a fixed-wing's constant-bank turn),
+            ``"body"`` (the body components re-expressed in the current LOS-referenced
+            body axes every integration step, the pre-issue-15 behaviour).  With guidance
+            every step the three differ only inside a step; ``"inertial"`` is then bit for
+            bit the earlier hold.
+        lag: the lagged plant lags the inertial acceleration ``"vector"`` (default) or the
+            body ``"component"`` triple (a^r, a^γ, a^χ) (the pre-issue-15 lag).
     """
 
     dt: float = 0.01
@@ -339,6 +370,8 @@ class SimConfig:
     sensors: SensorModel = "truth"
     delay_max: int = 0
     target_profile_points: int = 0
+    hold: HoldConvention = "inertial"
+    lag: LagMode = "vector"
 
     @property
     def tf(self) -> float:

@@ -24,7 +24,11 @@ Sensors (all plants)
     true relative position and velocity.
 
 Default gains (``PlantSpec.make``): noise off (set per study, e.g. 0.1 m /
-0.5° for UWB / vision), α = 0.5, β = 0.2 (β ≈ α²/(2−α), Kalata).
+0.5° for UWB / vision), α = 0.5, β = 0.2 (β ≈ α²/(2−α), the Benedict–Bordner relation;
+Kalata's tracking index gives the steady-state Kalman gains, not this one).  The filter is
+an unbiased tracker of constant relative velocity only: on an orbit the relative velocity
+turns, and the estimate lags it by the filter's memory (a bias on ṙ̂ and r̂ that the law
+sees as a range-rate error; not modelled away).
 """
 
 from __future__ import annotations

@@ -39,6 +39,12 @@ from jaxguide.sim import hifi
 from jaxguide.sim.draws import key_words
 from jaxguide.sim.stepkit import make_kinematic_step
 
+#: Rows per vector register at the widest ISA (AVX-512, float32).  Every batch a
+#: sweep, a rerun or a report computes holds a multiple of this many rows per
+#: device, so the same loops (no batch-1 program, no scalar remainder) compute
+#: every engagement: results are bitwise independent of batching at native ISA.
+LANES = 16
+
 
 def _record(t, s: EngagementState, cmd: Command):
     return dict(t=t + jnp.zeros_like(cmd.a_r), p_P=s.p_P, v_P=s.v_P, p_T=s.p_T, v_T=s.v_T, a_r=cmd.a_r,
@@ -128,10 +134,34 @@ def simulate_soa(keys, params: EngagementParams, config: SimConfig):
     return m, traj
 
 
-@functools.partial(jax.jit, static_argnames="config")
 def simulate_jit(key, params: EngagementParams, config: SimConfig):
-    """``simulate`` compiled for one engagement."""
-    return simulate(key, params, config)
+    """``simulate`` for one engagement, computed as row 0 of a :data:`LANES`-row batch.
+
+    A batch of one is a different program (XLA drops the unit batch axis and
+    contracts a·b + c into FMAs elsewhere than in the batched loops), whose
+    last bits differ from a sweep's; padded to :data:`LANES` copies it runs
+    the sweep's own batched code, so its metrics equal the sweep row's bit for
+    bit at the native instruction set (tests/test_speed_paths.py).  The copies
+    are made outside ``jit`` so XLA cannot fold them back into scalar code.
+    """
+    keys, batch = pad_one(key, params)
+    m, traj = simulate_batch(keys, batch, config)
+    return jax.tree_util.tree_map(lambda x: x[0], (m, traj))
+
+
+simulate_jit._cache_size = lambda: simulate_batch._cache_size()   # compile count (reproduce)
+
+
+def pad_one(key, params: EngagementParams):
+    """``(keys, params)`` of :data:`LANES` copies of one engagement (a leading batch axis)."""
+    keys = jnp.stack([key] * LANES)
+    return keys, jax.tree_util.tree_map(lambda x: jnp.stack([jnp.asarray(x)] * LANES), params)
+
+
+def lanes_multiple(n: int, n_devices: int = 1) -> int:
+    """``n`` rounded up so each of ``n_devices`` shards holds a multiple of :data:`LANES` rows."""
+    step = LANES * max(1, int(n_devices))
+    return -(-max(1, int(n)) // step) * step
 
 
 @functools.partial(jax.jit, static_argnames="config")

@@ -9,14 +9,16 @@ dispatches between the kinematic step here and the higher-fidelity step of
    (:func:`hold_command`, a zero-order hold);
 2. the step's unit draws of the target maneuver and the disturbance
    (:func:`input_draws`, counter-based, :mod:`jaxguide.sim.draws`);
-3. the held actuations (:func:`jaxguide.model.engagement.step_actuations`),
+3. the held actuations: the pursuer's under the hold convention ``SimConfig.hold``
+   (:func:`pursuer_actuation`), the target's (:func:`jaxguide.model.engagement.target_actuation`),
    integrated by RK4 or Euler (:data:`INTEGRATORS`) — on the kinematic plant
    followed by the exact-speed projection (:func:`fly_kinematic`);
 4. padding mask and streaming metrics (:func:`close_step`,
    :mod:`jaxguide.model.metrics`).
 
-The scan carry is ``(state, held command, metric accumulator)``
-(:func:`initial_carry`); the higher-fidelity plants add a fourth element.
+The kinematic scan carry is ``(state, held command, metric accumulator, held lateral)``
+(:func:`initial_carry`); the higher-fidelity plants keep the held lateral in their fourth
+element ``ext`` (key ``hold``) with their own state.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from jaxguide.model import metrics
-from jaxguide.model.engagement import derivatives, geometry, initial_state, project_speed, step_actuations
+from jaxguide.model import disturbances, metrics
+from jaxguide.model.engagement import (Actuation, derivatives, geometry, hold_body, initial_state,
+                                      project_speed, target_actuation, turning)
 from jaxguide.model.frames import norm
 from jaxguide.model.guidance import Command, guidance
 from jaxguide.model.params import EngagementParams, SimConfig
@@ -58,7 +61,37 @@ def initial_carry(params: EngagementParams, config: SimConfig):
     g0 = geometry(s0)
     cmd0 = guidance(g0.inputs, params.gains, params.bounds, params.limits, config.law)
     acc0 = metrics.init(g0.inputs.r, params.bounds, g0.inputs.V_P - params.bounds.V_d)
-    return s0, cmd0, acc0
+    return s0, cmd0, acc0, jnp.zeros_like(s0.v_P)   # held lateral: set at k = 0 (a guidance instant)
+
+
+def pursuer_actuation(k, t_mid, s, g_law, cmd_body, hact, params: EngagementParams,
+                      config: SimConfig, dist_draw):
+    """``(act_P, act_cmd, hact)``: the pursuer's actuation over step k (command plus
+    disturbance), the command's alone, and the new held lateral state.
+
+    The disturbance is sampled at the step's midpoint ``t_mid`` (second-order accurate for
+    a smooth d(t)) and acts in the current body axes.  The command's lateral part is held
+    between guidance updates by ``SimConfig.hold`` (:class:`~jaxguide.model.params.SimConfig`):
+    ``inertial`` keeps the inertial vector L of the guidance instant (``hact`` = L),
+    ``turning`` its turn vector X₀ × L (:func:`jaxguide.model.engagement.turning`),
+    ``body`` re-expresses the body components in the current axes (no ``hact``).  At a
+    guidance instant ``inertial`` is bit for bit the body-axes actuation of that instant.
+    The command is expressed in the frame the law believes in (``g_law``).
+    """
+    a_body = disturbances.achieved_acceleration(t_mid, cmd_body, params.disturbance, dist_draw)
+    now = hold_body(a_body, g_law.dir_P, g_law.frame)
+    cmd_now = hold_body(cmd_body, g_law.dir_P, g_law.frame)
+    if config.hold == "body":
+        return now, cmd_now, hact
+    update = (k % params.guidance_period_steps) == 0
+    dist_lat = now.lateral - cmd_now.lateral
+    if config.hold == "turning":
+        hact = jnp.where(update, turning(cmd_now.lateral, s.v_P), hact)
+        return (Actuation(now.radial, dist_lat, hact), Actuation(cmd_now.radial, 0.0 * hact, hact),
+                hact)
+    hact = jnp.where(update, cmd_now.lateral, hact)
+    return (Actuation(now.radial, jnp.where(update, now.lateral, hact + dist_lat)),
+            Actuation(cmd_now.radial, hact), hact)
 
 
 def input_draws(k, k0, k1, params: EngagementParams, config: SimConfig):
@@ -116,21 +149,22 @@ def fly_kinematic(t, s, act_P, act_T, params: EngagementParams, config: SimConfi
 
 
 def make_kinematic_step(k0, k1, params: EngagementParams, config: SimConfig):
-    """Initial carry ``(state, held, acc)`` and step of the kinematic plant with truth sensors.
+    """Initial carry ``(state, held, acc, hact)`` and step of the kinematic plant with truth sensors.
 
     The fast path: no plant state, the law sees the true geometry.
     """
     dt = config.dt
 
     def step(carry, k):
-        s, held, acc = carry
+        s, held, acc, hact = carry
         t = k * dt
         g = geometry(s)
         held = hold_command(k, g, held, params, config)
         u_T, u_D = input_draws(k, k0, k1, params, config)
-        act_P, act_T = step_actuations(t + 0.5 * dt, s, g, held.body, params, u_T, u_D)
+        act_P, _, hact = pursuer_actuation(k, t + 0.5 * dt, s, g, held.body, hact, params, config, u_D)
+        act_T = target_actuation(s, g, params, u_T)
         s_next = fly_kinematic(t, s, act_P, act_T, params, config)
         s_next, acc = close_step(k, s, s_next, held, acc, params, config)
-        return (s_next, held, acc), None
+        return (s_next, held, acc, hact), None
 
     return initial_carry(params, config), step

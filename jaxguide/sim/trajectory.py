@@ -122,7 +122,11 @@ def jsonable(d: dict) -> dict:
 def run_single(params: EngagementParams, config: SimConfig, key=None, warn: bool = True):
     """Validate, simulate one engagement (``integrate.simulate_jit``) and tabulate it.
 
-    A ``config`` without ``save_stride`` gets :func:`default_stride`.
+    A ``config`` without ``save_stride`` gets :func:`default_stride`.  The metrics come
+    from the metrics-only program a sweep runs (bit for bit a sweep row's); the
+    trajectory from the recording program, whose loop nest differs: at the native
+    instruction set its last bits can differ, which a chattering engagement amplifies
+    (the trajectory is then a close, not an exact, picture of the stored row).
 
     Returns:
         ``(metrics, df)``: the metrics as Python values (names of
@@ -137,5 +141,7 @@ def run_single(params: EngagementParams, config: SimConfig, key=None, warn: bool
     validation.validate(params, config, warn=warn)
     if key is None:
         key = jax.random.PRNGKey(0)
-    m, traj = jax.block_until_ready(integrate.simulate_jit(key, params, config))
+    m, _ = jax.block_until_ready(integrate.simulate_jit(key, params,
+                                                        dataclasses.replace(config, save_stride=None)))
+    _, traj = jax.block_until_ready(integrate.simulate_jit(key, params, config))
     return metrics_to_python(m), to_frame(traj, params, config)

@@ -10,16 +10,22 @@ batched: every element is checked and the first offending index is named.
 from __future__ import annotations
 
 import math
+import os
 import warnings
 
 import numpy as np
 
 from jaxguide.model import theory
-from jaxguide.model.params import PLANT_MODELS, EngagementParams, SimConfig
+from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES, PLANT_MODELS, EngagementParams, SimConfig
 
 
 class InputError(ValueError):
     """Invalid user input; the message names the field and the allowed range."""
+
+
+# Time steps of one engagement: 1e5 s at dt = 0.01 s.  A limit checked before any
+# float -> int conversion, so tf = 1e308 or dt = 1e-300 is refused, not overflowed.
+MAX_STEPS = 10_000_000
 
 
 class GuaranteeWarning(UserWarning):
@@ -46,12 +52,16 @@ def validate_config(config: SimConfig) -> None:
     """Check the static configuration."""
     if not (isinstance(config.dt, (int, float)) and math.isfinite(config.dt) and config.dt > 0):
         raise InputError(f"dt: {config.dt!r} is out of range; allowed: dt > 0 s")
-    if int(config.n_steps) < 1:
-        raise InputError(f"tf: gives {config.n_steps} steps; allowed: tf >= dt")
+    if not 1 <= int(config.n_steps) <= MAX_STEPS:
+        raise InputError(f"tf: gives {config.n_steps} steps; allowed: 1 <= tf / dt <= {MAX_STEPS}")
     if config.integrator not in ("rk4", "euler"):
         raise InputError(f"integrator: unknown {config.integrator!r}; allowed: rk4, euler")
     if config.law not in ("corrected", "as_printed"):
         raise InputError(f"law: unknown {config.law!r}; allowed: corrected, as_printed")
+    if getattr(config, "hold", "inertial") not in HOLD_CHOICES:
+        raise InputError(f"hold: unknown {config.hold!r}; allowed: {', '.join(HOLD_CHOICES)}")
+    if getattr(config, "lag", "vector") not in LAG_CHOICES:
+        raise InputError(f"lag: unknown {config.lag!r}; allowed: {', '.join(LAG_CHOICES)}")
     if config.save_stride is not None and int(config.save_stride) < 1:
         raise InputError(f"save_stride: {config.save_stride} is out of range; allowed: >= 1")
     if not 0.0 < config.ss_fraction <= 1.0:
@@ -91,7 +101,14 @@ def validate(params: EngagementParams, config: SimConfig, warn: bool = True) -> 
         _check("mass", ps.mass, lambda v: v > 0, "> 0 kg")
         _check("thrust_weight", ps.thrust_weight, lambda v: v > 1, "> 1 (must lift its weight)")
         _check("tilt_max", ps.tilt_max, lambda v: (v > 0) & (v < np.pi / 2), "(0, pi/2) rad")
-        _check("att_wn", ps.att_wn, lambda v: v > 0, "> 0 rad/s or inf", allow_inf=True)
+        _check("att_p", ps.att_p, lambda v: v > 0, "> 0 1/s or inf", allow_inf=True)
+        _check("rate_bw", ps.rate_bw, lambda v: v > 0, "> 0 rad/s or inf", allow_inf=True)
+        _check("att_rate_max", ps.att_rate_max, lambda v: v > 0, "> 0 rad/s or inf", allow_inf=True)
+        _check("thr_max", ps.thr_max, lambda v: (v > 0) & (v <= 1), "(0, 1] of the max thrust")
+        _check("thr_min", ps.thr_min, lambda v: (v >= 0) & (v < np.asarray(ps.thr_max)),
+               "[0, thr_max) of the max thrust")
+        _check("acc_decouple", ps.acc_decouple, lambda v: (v == 0) | (v == 1), "0 or 1")
+        _check("jerk_max", ps.jerk_max, lambda v: v > 0, "> 0 m/s^3 or inf", allow_inf=True)
     if ps is not None:
         bad = np.asarray(ps.delay) > int(getattr(config, "delay_max", 0))
         if np.any(bad):
@@ -145,6 +162,48 @@ def _warn_guarantees(params: EngagementParams) -> None:
                       "engagements; the paper assumes V_d > sup V_T", GuaranteeWarning, stacklevel=3)
 
 
+def n_steps(tf: float, dt: float, tf_name: str = "tf", dt_name: str = "dt") -> int:
+    """round(tf / dt), the number of steps, checked: finite, >= 1 and <= MAX_STEPS.
+
+    dt and tf must each be a finite number > 0; the ratio is checked as a float
+    before it becomes an int, so no value overflows.
+    """
+    for name, v in ((dt_name, dt), (tf_name, tf)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise InputError(f"{name}: {v!r} is out of range; allowed: a finite number > 0 s")
+    ratio = float(tf) / float(dt)     # inf, not an exception, on overflow
+    if not math.isfinite(ratio) or ratio > MAX_STEPS + 0.5:
+        raise InputError(f"{tf_name}: {tf:g} s / {dt_name} = {dt:g} s is more than {MAX_STEPS} "
+                         f"steps; allowed: 1 <= {tf_name} / {dt_name} <= {MAX_STEPS}")
+    if round(ratio) < 1:
+        raise InputError(f"{tf_name}: {tf:g} s is shorter than one step of {dt_name} = {dt:g} s; "
+                         f"allowed: {tf_name} >= {dt_name}")
+    return int(round(ratio))
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (MemAvailable), None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def check_memory(field: str, n_bytes: float, what: str, allowed: str) -> None:
+    """Refuse, before allocating, a size whose estimate exceeds the available memory."""
+    avail = available_memory()
+    if avail is not None and n_bytes > avail:
+        raise InputError(f"{field}: {what} needs about {n_bytes / 2**30:.3g} GiB, more than the "
+                         f"{avail / 2**30:.3g} GiB of memory available; allowed: {allowed}")
+
+
 def guidance_period_steps(guidance_dt: float | None, dt: float) -> int:
     """Zero-order-hold guidance period in steps; ``guidance_dt`` must be a multiple of dt."""
     if guidance_dt is None or guidance_dt == 0:
@@ -152,6 +211,9 @@ def guidance_period_steps(guidance_dt: float | None, dt: float) -> int:
     if not (math.isfinite(guidance_dt) and guidance_dt > 0):
         raise InputError(f"guidance_dt: {guidance_dt!r} is out of range; allowed: > 0 s")
     n = guidance_dt / dt
+    if not n <= MAX_STEPS:      # also inf: round() would overflow
+        raise InputError(f"guidance_dt: {guidance_dt:g} s is more than {MAX_STEPS} steps of "
+                         f"dt = {dt:g} s; allowed: k * dt, k = 1 ... {MAX_STEPS}")
     if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:
         raise InputError(f"guidance_dt: {guidance_dt:g} s is not a positive multiple of "
                          f"dt = {dt:g} s; allowed: k * dt, k = 1, 2, ...")

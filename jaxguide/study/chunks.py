@@ -3,18 +3,21 @@
 * **Chunks.** Rows ``[j·C, (j+1)·C)`` form chunk j.  Every chunk is padded
   to the same shape (the last row repeated, its results dropped;
   :func:`jaxguide.sim.batching.padded_indices`) and rounded up to a multiple
-  of the device count, so the study compiles the simulator once.  On a CPU
-  with several cores the chunk is split over ``jax_num_cpu_devices`` host
-  devices with ``shard_map`` (XLA runs one fused loop on one thread; the CLI
-  asks for one device per core).  By default every local device is used
+  of LANES × the device count, so the study compiles the simulator once (per
+  device).  On a CPU with several cores the chunk is split over
+  ``jax_num_cpu_devices`` host devices, each running the one-device program
+  on its slice (XLA runs one fused loop on one thread; the CLI asks for one
+  device per core).  By default every local device is used
   (``devices=n``: the first n).
 * **Keys.** Engagement ``id`` simulates with the key
   :func:`jaxguide.sim.draws.engagement_keys` gives it (``fold_in(key(seed), id)``);
-  dispersion values are in the table (a function of the study only).  With
-  the CPU ISA pinned to AVX (``jaxguide/__init__.py``: no FMA contraction,
-  so vectorized and scalar code round identically) the results are
-  bitwise independent of chunk size, padding, device count and of whether a
-  trajectory is recorded; this is tested.
+  dispersion values are in the table (a function of the study only).  Each
+  device's shard holds a multiple of :data:`jaxguide.sim.simulate.LANES`
+  rows, so every engagement runs through the same vectorized loops (never a
+  batch-1 program, which rounds differently where XLA contracts FMAs): at
+  the native instruction set the results are bitwise independent of chunk
+  size, padding, device count and of whether a trajectory is recorded; this
+  is tested.
 * **Status.** ``nonfinite`` (the state became NaN/Inf; metrics frozen at the
   last finite sample), else ``violated`` (ε left (−a, b)), else ``ok``.
   Nothing raises inside the compiled code; the sweep always finishes.
@@ -24,7 +27,9 @@
   (``eps_ss <= bound``), ``ss_bound_corrected`` / ``ss_bound_corrected_holds``
   (NaN bound and False where no bound is derived), ``k2_condition_met``
   (printed sum of bounds) and ``k2_condition_met_tight`` (norm bound).
-  Holds-columns are False for non-finite engagements.
+  Holds-columns are False for non-finite engagements, and False where ``eps_ss`` is
+  NaN (an empty ε_ss window: the test was not evaluated, which the analysis counts
+  apart, :func:`jaxguide.analysis.cells.ss_evaluated`).
 
 Both runners use this module: the local one (:mod:`jaxguide.study.runner`)
 and the Dask workers (:mod:`jaxguide.study.dask_runner`).
@@ -32,16 +37,12 @@ and the Dask workers (:mod:`jaxguide.study.dask_runner`).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-
-try:
-    from jax import shard_map
-except ImportError:   # older JAX
-    from jax.experimental.shard_map import shard_map
 
 from jaxguide.model import theory
 from jaxguide.model.metrics import METRIC_NAMES
@@ -78,25 +79,35 @@ def _chunk_body(config: SimConfig):
 _JIT_CACHE: dict = {}
 
 
-def _sharded(body, devices: tuple):
-    """``body`` split over ``devices`` along the batch axis (ids and params; the key is shared)."""
-    mesh = Mesh(np.array(devices), ("b",))
-    kw = dict(mesh=mesh, in_specs=(P(), P("b"), P("b")), out_specs=P("b"))
-    try:   # per-shard scan carries mix sharded and constant values: no VMA check
-        fn = shard_map(body, check_vma=False, **kw)
-    except TypeError:     # older JAX
-        fn = shard_map(body, check_rep=False, **kw)
-    return jax.jit(fn), NamedSharding(mesh, P("b"))
+def _compiled_chunk_fn(config: SimConfig):
+    """The jitted ``(root_key, ids, params) -> metrics`` of a config (cached, so a process
+    that runs a study twice, or resumes it, compiles once per device)."""
+    if config not in _JIT_CACHE:
+        _JIT_CACHE[config] = jax.jit(_chunk_body(config))
+    return _JIT_CACHE[config]
 
 
-def _compiled_chunk_fn(config: SimConfig, devices: tuple):
-    """The jitted ``(root_key, ids, params) -> metrics`` for a config and device set (cached,
-    so a process that runs a study twice, or resumes it, compiles once)."""
-    key = (config, devices)
-    if key not in _JIT_CACHE:
-        body = _chunk_body(config)
-        _JIT_CACHE[key] = _sharded(body, devices) if len(devices) > 1 else (jax.jit(body), None)
-    return _JIT_CACHE[key]
+def _on_devices(fn, devices: tuple, root_key, ids: np.ndarray, params) -> dict:
+    """``fn`` on consecutive equal slices of the batch, one slice per device, concurrently.
+
+    Every device runs the same single-device program on its slice, so an
+    engagement's bits do not depend on the device count: a ``shard_map`` over
+    n ≥ 2 devices is another program (the SPMD partitioner's), which rounds
+    differently from the one-device program at the native ISA (FMA
+    contraction).  One thread per device: XLA compiles and runs without the GIL.
+    """
+    per = len(ids) // len(devices)
+
+    def one(j):
+        part = (root_key, jnp.asarray(ids[j * per:(j + 1) * per], dtype=jnp.int32),
+                jax.tree_util.tree_map(lambda x: x[j * per:(j + 1) * per], params))
+        return jax.device_get(fn(*jax.device_put(part, devices[j])))
+
+    if len(devices) == 1:
+        return one(0)
+    with ThreadPoolExecutor(len(devices)) as pool:
+        outs = list(pool.map(one, range(len(devices))))
+    return {k: np.concatenate([np.asarray(o[k]) for o in outs]) for k in outs[0]}
 
 
 def resolve_devices(devices=None) -> tuple:
@@ -127,7 +138,7 @@ class ChunkRunner:
         self.config = config
         self.root_key = jax.random.key(seed)
         self.devices = resolve_devices(devices)
-        self.fn, self.sharding = _compiled_chunk_fn(config, self.devices)
+        self.fn = _compiled_chunk_fn(config)
         self._cache0 = int(self.fn._cache_size())
 
     @property
@@ -135,17 +146,16 @@ class ChunkRunner:
         return len(self.devices)
 
     def padded_size(self, chunk: int) -> int:
-        d = self.n_devices
-        return -(-chunk // d) * d
+        """Rows a chunk of ``chunk`` is padded to: a multiple of LANES per device."""
+        return integrate.lanes_multiple(chunk, self.n_devices)
 
-    def __call__(self, ids: np.ndarray, params):
-        ids = jnp.asarray(ids, dtype=jnp.int32)
-        if self.sharding is not None:
-            ids, params = jax.device_put((ids, params), self.sharding)
-        return self.fn(self.root_key, ids, params)
+    def __call__(self, ids: np.ndarray, params) -> dict:
+        """Metrics (host arrays) of a padded batch (:meth:`padded_size` rows)."""
+        return _on_devices(self.fn, self.devices, self.root_key, np.asarray(ids), params)
 
     @property
     def compiles(self) -> int:
+        """Compilations since this runner was made (one per device for a new study)."""
         return int(self.fn._cache_size()) - self._cache0
 
 

@@ -14,11 +14,10 @@ cluster run (or a local one) computes only the missing chunks, and the files
 are the same whichever way the chunks were computed (tested bit for bit,
 ``tests/test_dask.py``).  The workers need no shared filesystem.
 
-Reproducibility on the workers: the task function lives in this module, so a
-worker imports ``jaxguide`` (and its AVX pin of ``XLA_FLAGS``,
-``jaxguide/__init__.py``) before it first touches JAX; starting workers with
-``dask worker ... --preload jaxguide`` makes that explicit.  Each task checks
-that the worker's ``--xla_cpu_max_isa`` is the client's (and fails with a
+Reproducibility on the workers: every chunk runs the one-device program on
+LANES-padded slices (:mod:`jaxguide.study.chunks`), at the native ISA; importing
+``jaxguide`` sets nothing.  Each task checks
+that the worker's ``--xla_cpu_max_isa`` (none by default) is the client's (and fails with a
 message otherwise) and runs with the client's x64 setting.  A CPU worker uses its local JAX devices
 (one by default), so run one single-threaded worker process per core:
 ``dask worker tcp://HOST:8786 --nworkers auto --nthreads 1 --preload jaxguide``.
@@ -76,7 +75,7 @@ def compute_chunk(raw: dict, fingerprint: str, chunk: int, j: int, x64: bool, is
         raise RuntimeError(
             f"jaxguide worker on {platform.node()}: XLA_FLAGS has --xla_cpu_max_isa={_isa_flag()}, "
             f"the client {isa}: results would not be bitwise reproducible.  Start the workers "
-            "with the same XLA_FLAGS / JAXGUIDE_NATIVE_ISA as the client and --preload jaxguide.")
+            "with the same XLA_FLAGS as the client.")
     with jax.enable_x64(bool(x64)):
         plan = _worker_plan(raw, fingerprint)
         runner = chunks.ChunkRunner(plan.config, plan.study.seed)

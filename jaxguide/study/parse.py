@@ -15,6 +15,9 @@ Schema (every key optional unless marked)::
     seed = 0                        # int in [0, 2**31): table draws and in-simulation keys
     samples = 200                   # engagements per grid cell (default 1)
     sampler = "random"              # "random" | "lhs" (Latin hypercube) | "sobol" (scrambled)
+                                    # | "saltelli" | "morris" (sensitivity designs: study.designs)
+    replicates = 1                  # lhs/sobol: independent randomized designs per cell (a
+                                    # divisor of samples); R >= 2 gives a valid interval
     chunk = 256                     # default engagements per compiled chunk
 
     [sim]
@@ -23,6 +26,8 @@ Schema (every key optional unless marked)::
     integrator = "rk4"              # "rk4" | "euler"
     law = "corrected"               # "corrected" | "as_printed"
     ss_fraction = 0.2               # trailing fraction averaged into eps_ss
+    hold = "inertial"               # "inertial" | "turning" | "body" (SimConfig.hold)
+    lag = "vector"                  # lagged plant: "vector" | "component" (SimConfig.lag)
 
     [base]
     scenario = "MT"                 # required: "ST" | "CVT" | "MT" (scenarios.paper_scenario)
@@ -77,22 +82,28 @@ from typing import Any, Mapping
 import numpy as np
 
 from jaxguide.model import scenarios
+from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES
 from jaxguide.sim import validation
 from jaxguide.sim.validation import InputError
+from jaxguide.study.designs import DESIGNS, check_design
 from jaxguide.study.dists import number, parse_dist
 from jaxguide.study.schema import (ADDRESS, ALLOWED_DOMAIN, COLUMN_PARAM, PARAMS, STUDY_PLANTS,
                                    TARGET_FAMILIES)
 from jaxguide.study.spec import Axis, Dispersion, Source, Study
 from jaxguide.study.table import base_columns, cell_grid_values
 
-SAMPLERS = ("random", "lhs", "sobol")
-TOP_KEYS = ("name", "description", "seed", "samples", "sampler", "chunk",
+SAMPLERS = ("random", "lhs", "sobol") + DESIGNS   # designs: jaxguide.study.designs
+TOP_KEYS = ("name", "description", "seed", "samples", "sampler", "replicates", "chunk",
             "sim", "base", "target", "disturbance", "grid", "dispersion")
 SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion")
-SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction")
+SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag")
 GRID_SPEC_KEYS = ("linspace", "logspace")
 DEFAULT_CHUNK = 256
 MAX_ENGAGEMENTS = 50_000_000
+# Memory one engagement takes while a study runs: its table row (0.8 KB, 101 columns of
+# studies/default.toml) and its results row (0.9 KB, 124 columns) held about three times
+# (chunk frame, merge, summary): 3.5 KB, rounded up.
+BYTES_PER_ENGAGEMENT = 4096
 
 
 # --------------------------------------------------------------------------- small parsers
@@ -119,16 +130,24 @@ def _flatten(prefix: str, table: Mapping, is_spec) -> dict[str, Any]:
     return out
 
 
+def _hint(key: str, allowed) -> str:
+    """"; did you mean 'K1'?": a name equal but for case first, else the closest (any case)."""
+    allowed = list(allowed)
+    same = [a for a in allowed if a.lower() == key.lower()]
+    if not same:
+        lower = {a.lower(): a for a in allowed}
+        close = difflib.get_close_matches(key.lower(), list(lower), n=1, cutoff=0.5)
+        same = [lower[c] for c in close]
+    return f"; did you mean '{same[0]}'?" if same else ""
+
+
 def _unknown(section: str, key: str, allowed) -> InputError:
-    close = difflib.get_close_matches(key, list(allowed), n=1, cutoff=0.5)
-    hint = f"; did you mean '{close[0]}'?" if close else ""
-    return InputError(f"{section}{key}: unknown key{hint}")
+    return InputError(f"{section}{key}: unknown key{_hint(key, allowed)}")
 
 
 def _param_address(section: str, name: str) -> tuple[str, ...]:
     if name not in ADDRESS:
-        close = difflib.get_close_matches(name, list(ADDRESS), n=1, cutoff=0.5)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
+        hint = _hint(name, ADDRESS)
         raise InputError(f"{section}{name}: unknown parameter{hint} (parameters: "
                          f"{', '.join(p.name for p in PARAMS)})")
     return ADDRESS[name]
@@ -187,8 +206,9 @@ def _spaced_values(key: str, spec: Mapping) -> np.ndarray:
     n = args[2]
     if not (isinstance(n, int) and not isinstance(n, bool)):
         raise InputError(f"{key}.{kind}[2]: n must be an integer, got {n!r}")
-    if n < 1:
-        raise InputError(f"{key}: empty grid axis ({kind} with n = {n}); allowed: n >= 1")
+    if not 1 <= n <= MAX_ENGAGEMENTS:     # before np.linspace allocates n values
+        raise InputError(f"{key}.{kind}[2]: n = {n} is out of range; allowed: "
+                         f"1 <= n <= {MAX_ENGAGEMENTS} (the most engagements of a study)")
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise InputError(f"{key}.{kind}: endpoints must be finite, got [{lo:g}, {hi:g}]")
     if kind == "linspace":
@@ -368,6 +388,7 @@ def _parse_sim(sim: Mapping) -> tuple[float, float, str, str, float]:
         raise InputError(f"sim.dt: {dt:g} is out of range; allowed: dt > 0 s")
     if not (math.isfinite(tf) and tf >= dt):
         raise InputError(f"sim.tf: {tf:g} is out of range; allowed: tf >= dt = {dt:g} s")
+    validation.n_steps(tf, dt, "sim.tf", "sim.dt")
     integrator = _get_str(sim, "integrator", "rk4", ("rk4", "euler"), "sim.")
     law = _get_str(sim, "law", "corrected", ("corrected", "as_printed"), "sim.")
     ss_fraction = number("sim.ss_fraction", sim.get("ss_fraction", 0.2))
@@ -384,6 +405,13 @@ def _parse_header(raw: Mapping, name: str, text: str | None) -> Study:
     seed = _get_int(raw, "seed", 0, 0, 2**31)
     samples = _get_int(raw, "samples", 1, 1)
     sampler = _get_str(raw, "sampler", "random", SAMPLERS)
+    replicates = _get_int(raw, "replicates", 1, 1)
+    if replicates > 1 and sampler in DESIGNS:
+        raise InputError(f"replicates: {replicates} is out of range for sampler = {sampler!r}; "
+                         "allowed: 1 (replicates randomize an lhs / sobol design)")
+    if samples % replicates:
+        raise InputError(f"replicates: {replicates} does not divide samples = {samples}; "
+                         f"allowed: a divisor of samples (each replicate is samples/replicates)")
     chunk = _get_int(raw, "chunk", DEFAULT_CHUNK, 1)
     tf, dt, integrator, law, ss_fraction = _parse_sim(raw.get("sim", {}))
     base = raw.get("base")
@@ -392,8 +420,12 @@ def _parse_header(raw: Mapping, name: str, text: str | None) -> Study:
     scenario = _get_str(base, "scenario", None, scenarios.SCENARIOS, "base.")
     plant = _get_str(base, "plant", "kinematic", STUDY_PLANTS, "base.")
     family = _get_str(raw.get("target", {}), "family", "scenario", tuple(TARGET_FAMILIES), "target.")
+    sim = raw.get("sim", {})
+    conventions = dict(hold=_get_str(sim, "hold", "inertial", HOLD_CHOICES, "sim."),
+                       lag=_get_str(sim, "lag", "vector", LAG_CHOICES, "sim."))
     return Study(st_name, description, seed, samples, sampler, chunk, tf, dt, integrator, law,
-                 ss_fraction, scenario, plant, family, raw=dict(raw), text=text)
+                 ss_fraction, scenario, plant, family, raw=dict(raw), text=text,
+                 replicates=replicates, **conventions)
 
 
 # --------------------------------------------------------------------------- whole-study checks
@@ -461,18 +493,27 @@ def parse_study(raw: Mapping, name: str = "study", text: str | None = None) -> S
     if "grid" in raw:
         _parse_grid(values, raw["grid"])
     _parse_dispersion(values, raw.get("dispersion", {}))
+    check_design(study.sampler, study.samples, study.dispersions)
     if study.n_engagements > MAX_ENGAGEMENTS:
         raise InputError(f"samples: {study.n_cells} cells x {study.samples} samples = "
                          f"{study.n_engagements} engagements; allowed: <= {MAX_ENGAGEMENTS}")
+    validation.check_memory("samples", study.n_engagements * BYTES_PER_ENGAGEMENT,
+                            f"{study.n_cells} cells x {study.samples} samples = "
+                            f"{study.n_engagements} engagements",
+                            f"a study that fits in memory (about {BYTES_PER_ENGAGEMENT // 1024} "
+                            "KiB per engagement)")
     _check_eps0(study)
     return study
 
 
 def _read_toml(path: Path) -> tuple[dict, str]:
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise InputError(f"study: cannot read {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"study: {path.name} is not UTF-8 text (byte {exc.start}); "
+                         "allowed: a UTF-8 TOML file") from None
     try:
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:

@@ -4,8 +4,10 @@ Layout::
 
     DIR/study.toml                    the study as run (written once, at creation)
     DIR/meta.json                     versions, device, seed, chunk, timings (rewritten atomically)
+    DIR/.lock                         the process id of the run holding the directory (flock)
     DIR/chunks/chunk_000012.parquet   one file per chunk, written to a temporary name
                                       and renamed: a chunk file exists only complete
+    DIR/chunks/chunk_000012.json      its record: chunk index, ids [first, last], rows, sha256
     DIR/results.parquet               all chunks in id order (no wall-clock values, so a
                                       resumed run writes the same bytes as an uninterrupted one)
 
@@ -13,18 +15,34 @@ Layout::
 the same study (fingerprint), chunk size and precision; :func:`load_run`
 reads a finished one (:class:`Run`), :func:`load_results` only its table.
 Errors are :class:`~jaxguide.sim.validation.InputError` naming the file.
+
+Safety: a new directory is built under a temporary sibling name
+(``.DIR.tmp-PID``, with ``study.toml`` and a ``meta.json`` of status
+"created") and renamed into place in one step, so a kill leaves either no
+sweep or a resumable one.  A run holds an exclusive ``flock`` on ``DIR/.lock``
+(released by the kernel when the process dies); a second run on the same
+directory is refused naming the first's process id, and temporary chunk files
+are removed only when the process named in their name is gone.  On resume a
+chunk whose file does not match its record (checksum, ids) is recomputed
+with a :class:`RunDirWarning` saying so.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import fcntl
+import hashlib
 import json
 import os
+import re
+import shutil
 import tomllib
 from pathlib import Path
 
 import jax
+import numpy as np
 import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from jaxguide.sim import jsonio
@@ -34,6 +52,37 @@ from jaxguide.study.table import Plan
 from jaxguide.study.toml_io import study_text
 
 CHUNK_NAME = "chunk_{:06d}.parquet"
+# what resume, rerun and report read from meta.json, with the type each must have
+META_KEYS = {"fingerprint": str, "chunk": int, "n_engagements": int, "x64": bool}
+_TMP_PID = re.compile(r"\.tmp-(\d+)$")
+
+
+class RunDirWarning(UserWarning):
+    """Something in a run directory was found damaged and is being repaired (recomputed)."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # alive, another user's
+        return True
+    return True
+
+
+def _writer_gone(path: Path) -> bool:
+    """Whether the process named in a temporary name ``*.tmp-PID`` no longer runs."""
+    m = _TMP_PID.search(path.name)
+    return m is None or not _pid_alive(int(m.group(1)))
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 # --------------------------------------------------------------------------- atomic writes
@@ -89,18 +138,30 @@ class RunDir:
         return self.chunks / CHUNK_NAME.format(j)
 
     def read_meta(self, what: str = "--out") -> dict:
-        """``meta.json`` as a dict (``what`` prefixes the error message)."""
+        """``meta.json`` as a dict holding :data:`META_KEYS` (``what`` prefixes the error)."""
         try:
-            return json.loads(self.meta.read_text())
+            meta = json.loads(self.meta.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise InputError(f"{what}: cannot read {self.meta}: {exc}") from None
+        if not isinstance(meta, dict):
+            raise InputError(f"{what}: {self.meta} is damaged: a JSON {type(meta).__name__}, "
+                             "not an object")
+        for key, typ in META_KEYS.items():
+            v = meta.get(key)
+            ok = isinstance(v, typ) and (typ is bool or not isinstance(v, bool))
+            if not ok or (typ is int and v < 1):
+                raise InputError(f"{what}: {self.meta} is damaged: "
+                                 + (f"no key {key!r}" if key not in meta else
+                                    f"{key} = {v!r} is not a {typ.__name__}"
+                                    + (" >= 1" if typ is int else "")))
+        return meta
 
     def read_study(self, what: str = "RUN_DIR") -> dict:
         """``study.toml`` as parsed TOML (not checked; :func:`load_study` checks it)."""
         try:
             with open(self.study, "rb") as fh:
                 return tomllib.load(fh)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise InputError(f"{what}: cannot read {self.study}: {exc}") from None
 
     def read_results(self, what: str = "RUN_DIR") -> pd.DataFrame:
@@ -109,26 +170,85 @@ class RunDir:
                              "(run or resume the sweep)")
         try:
             return pd.read_parquet(self.results)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{what}: cannot read {self.results}: {exc}") from None
+        except (OSError, ValueError, pa.ArrowException) as exc:
+            raise InputError(f"{what}: cannot read {self.results} (damaged?): {exc}") from None
 
-    def chunk_complete(self, j: int, expected_rows: int) -> bool:
-        """Whether chunk ``j``'s file exists, is readable and holds ``expected_rows`` rows."""
+    def check_results(self, meta: dict, what: str = "RUN_DIR") -> None:
+        """``results.parquet`` matches the checksum the finished sweep wrote into meta.json."""
+        sha = meta.get("results_sha256")
+        if sha is not None and sha != file_sha256(self.results):
+            raise InputError(f"{what}: {self.results} is damaged: it does not match the checksum "
+                             f"in {self.meta} (resume the sweep to rebuild it)")
+
+    def record(self, j: int) -> Path:
+        """The record of chunk ``j`` (its ids and checksum), beside the chunk file."""
+        return self.chunks / (CHUNK_NAME.format(j).rsplit(".", 1)[0] + ".json")
+
+    def chunk_problem(self, j: int, lo: int, hi: int) -> str | None:
+        """What is wrong with chunk ``j``'s file (ids ``lo … hi−1``), None if it is sound.
+
+        A missing file is "missing".  A file with a record must match its
+        checksum and ids; one without (a kill between the two renames) must
+        hold exactly ids lo … hi−1, and then gets its record.
+        """
         path = self.chunk(j)
         if not path.exists():
-            return False
+            return "missing"
         try:
-            return pq.read_metadata(path).num_rows == expected_rows
-        except Exception:      # any unreadable file is recomputed
-            return False
+            rec = json.loads(self.record(j).read_text()) if self.record(j).exists() else None
+        except (OSError, ValueError):
+            rec = {}
+        if rec is not None:
+            if not isinstance(rec, dict) or rec.get("sha256") != file_sha256(path):
+                return f"{path.name} does not match the checksum in {self.record(j).name}"
+            if (rec.get("first_id"), rec.get("last_id"), rec.get("rows")) != (lo, hi - 1, hi - lo):
+                return (f"{path.name} holds ids {rec.get('first_id')}..{rec.get('last_id')}, "
+                        f"not {lo}..{hi - 1}")
+            return None
+        try:
+            ids = pq.read_table(path, columns=["id"])["id"].to_numpy()
+        except (OSError, ValueError, KeyError, pa.ArrowException):
+            return f"{path.name} is unreadable"
+        if not np.array_equal(ids, np.arange(lo, hi)):
+            return f"{path.name} does not hold ids {lo}..{hi - 1}"
+        self._write_record(j, ids)
+        return None
+
+    def _write_record(self, j: int, ids) -> None:
+        ids = np.asarray(ids)
+        write_json(self.record(j), {"chunk": j, "first_id": int(ids[0]), "last_id": int(ids[-1]),
+                                    "rows": len(ids), "sha256": file_sha256(self.chunk(j))})
 
     def remove_temporaries(self) -> None:
-        """Delete the temporary files an interrupted writer left in ``chunks/``."""
+        """Delete the temporary files in ``chunks/`` whose writer process is gone."""
         for stale in self.chunks.glob(".*.tmp-*"):
-            stale.unlink(missing_ok=True)
+            if _writer_gone(stale):
+                stale.unlink(missing_ok=True)
 
     def write_chunk(self, j: int, df: pd.DataFrame) -> None:
+        """The chunk file, then its record (a kill between them: the ids are checked)."""
         atomic_parquet(df, self.chunk(j))
+        self._write_record(j, df["id"].to_numpy())
+
+    def lock(self, what: str = "--out") -> None:
+        """Hold the directory for this process (exclusive flock on ``.lock``), or refuse."""
+        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise InputError(f"{what}: {str(self.path)!r} is in use by another run (process "
+                             f"{holder}); wait for it to end or choose another directory") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+
+    def unlock(self) -> None:
+        fd = getattr(self, "_lock_fd", None)
+        if fd is not None:
+            os.close(fd)       # releases the flock; the file stays (unlinking it would race)
+            self._lock_fd = None
 
     def read_chunks(self, n_chunks: int) -> pd.DataFrame:
         """Chunks ``0 … n_chunks−1`` merged in order."""
@@ -170,12 +290,11 @@ def _check_resumable(rd: RunDir, plan: Plan, chunk: int | None, meta: dict) -> N
                          "resume with the same precision")
 
 
-def open_run_dir(rd: RunDir, plan: Plan, chunk: int | None, resume: bool) -> tuple[int, dict]:
-    """Create the run directory (writing ``study.toml``) or check the one to resume.
+def check_run_dir(rd: RunDir, plan: Plan, chunk: int | None, resume: bool) -> dict | None:
+    """Every check of :func:`open_run_dir`, with nothing written.
 
     Returns:
-        ``(chunk size, stored meta)``: the interrupted run's chunk size and meta
-        when resuming, else the requested (or the study's) chunk size and ``{}``.
+        the stored meta when resuming a sweep, else None (a new directory).
     """
     if rd.meta.exists():
         if not resume:
@@ -183,13 +302,57 @@ def open_run_dir(rd: RunDir, plan: Plan, chunk: int | None, resume: bool) -> tup
                              "continue it, or choose another directory")
         meta = rd.read_meta()
         _check_resumable(rd, plan, chunk, meta)
-        return int(meta["chunk"]), meta
-    if rd.path.exists() and any(rd.path.iterdir()):
+        return meta
+    if rd.path.exists() and (not rd.path.is_dir() or any(rd.path.iterdir())):
         raise InputError(f"--out: {str(rd.path)!r} exists and is not a sweep directory "
                          "(no meta.json); choose a new or empty directory")
-    rd.chunks.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(rd.study, study_text(plan.study).encode())
-    return min(int(chunk or plan.study.chunk), len(plan.table)), {}
+    return None
+
+
+def open_run_dir(rd: RunDir, plan: Plan, chunk: int | None, resume: bool) -> tuple[int, dict]:
+    """Create the run directory (:func:`_create`) or check the one to resume.
+
+    Returns:
+        ``(chunk size, stored meta)``: the interrupted run's chunk size and meta
+        when resuming, else the requested (or the study's) chunk size and ``{}``.
+
+    The directory is locked (:meth:`RunDir.lock`) on return; the caller unlocks it.
+    """
+    if check_run_dir(rd, plan, chunk, resume) is not None:    # before the lock file is made
+        rd.lock()
+        try:     # again under the lock: the run that held it may have changed meta.json
+            meta = rd.read_meta()
+            _check_resumable(rd, plan, chunk, meta)
+        except InputError:
+            rd.unlock()
+            raise
+        return int(meta["chunk"]), meta
+    size = min(int(chunk or plan.study.chunk), len(plan.table))
+    _create(rd, plan, size)
+    rd.lock()
+    return size, {}
+
+
+def _create(rd: RunDir, plan: Plan, chunk: int) -> None:
+    """Build the directory under a temporary sibling name and rename it into place."""
+    parent = rd.path.absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    for stale in parent.glob(f".{rd.path.name}.tmp-*"):     # a killed creation's leftovers
+        if _writer_gone(stale):
+            shutil.rmtree(stale, ignore_errors=True)
+    tmp = parent / f".{rd.path.name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "chunks").mkdir(parents=True)
+    atomic_write_bytes(tmp / "study.toml", study_text(plan.study).encode())
+    write_json(tmp / "meta.json", {"status": "created", "fingerprint": plan.study.fingerprint(),
+                                   "chunk": int(chunk), "n_engagements": len(plan.table),
+                                   "x64": x64_enabled()})
+    try:
+        os.rename(tmp, rd.path)       # replaces an empty directory in one step
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise InputError(f"--out: {str(rd.path)!r} was filled by another process while this "
+                         "sweep was being created; choose another directory") from None
 
 
 # --------------------------------------------------------------------------- reading a finished run
@@ -235,6 +398,11 @@ def load_run(run_dir) -> Run:
     df = rd.read_results()
     meta = rd.read_meta("RUN_DIR")
     study = rd.read_study()
+    rd.check_results(meta)
+    if "id" not in df.columns or not np.array_equal(df["id"].to_numpy(),
+                                                    np.arange(meta["n_engagements"])):
+        raise InputError(f"RUN_DIR: {rd.results} is damaged: its ids are not 0 .. "
+                         f"{meta['n_engagements'] - 1} as {rd.meta} says")
     axes = meta.get("grid_columns")
     if axes is None:      # not written by this sweep: the grid.* columns, in table order
         axes = [c for c in df.columns if c.startswith("grid.")]

@@ -23,6 +23,7 @@ import os
 import platform
 import subprocess
 import time
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -32,11 +33,11 @@ import numpy as np
 import pandas as pd
 
 from jaxguide import __version__
-from jaxguide.model.metrics import failed
+from jaxguide.model.metrics import failed, ss_evaluated
 from jaxguide.sim.validation import InputError
 from jaxguide.study import dask_runner
 from jaxguide.study.chunks import ChunkRunner, chunk_bounds, compute_chunk
-from jaxguide.study.rundir import RunDir, open_run_dir, x64_enabled
+from jaxguide.study.rundir import RunDir, RunDirWarning, file_sha256, open_run_dir, x64_enabled
 from jaxguide.study.table import Plan
 
 # --------------------------------------------------------------------------- provenance
@@ -98,6 +99,7 @@ class Progress:
     elapsed_s: float
     rate: float          # engagements/s computed in this invocation
     eta_s: float
+    phase: str = "running"   # "compiling": sent once before the first chunk (it compiles)
 
 
 @dataclasses.dataclass
@@ -141,10 +143,21 @@ def _rows(N: int, chunk: int, j: int) -> int:
 
 def _start_run_dir(rd: RunDir, plan: Plan, chunk: int, runner: ChunkRunner, n_chunks: int,
                    stored: dict, started: str) -> tuple[list[int], dict]:
-    """Remove stale temporaries, find the missing chunks, write meta.json as "running"."""
+    """Remove stale temporaries, find the chunks to compute, write meta.json as "running".
+
+    A chunk is computed when its file is missing or does not match its record
+    (checksum, ids: :meth:`RunDir.chunk_problem`); the latter with a warning.
+    """
     N = len(plan.table)
     rd.remove_temporaries()
-    todo = [j for j in range(n_chunks) if not rd.chunk_complete(j, _rows(N, chunk, j))]
+    todo = []
+    for j in range(n_chunks):
+        problem = rd.chunk_problem(j, *chunk_bounds(N, chunk, j))
+        if problem is not None and problem != "missing":
+            warnings.warn(f"--resume: chunk {j}: {problem}; recomputing it", RunDirWarning,
+                          stacklevel=2)
+        if problem is not None:
+            todo.append(j)
     meta = {**_base_meta(plan, chunk, runner, n_chunks), "status": "running",
             "created": stored.get("created", started),
             "invocations": list(stored.get("invocations", []))}
@@ -163,6 +176,8 @@ def _compute(plan: Plan, runner: ChunkRunner, chunk: int, todo: list[int], done:
     else:
         chunks = ((j, compute_chunk(plan, runner, chunk, j)) for j in todo)
     t0 = time.perf_counter()
+    if progress is not None and todo:
+        progress(Progress(done, N, 0.0, 0.0, math.inf, phase="compiling"))
     for j, df in chunks:
         if loop.first_chunk_s is None:
             loop.first_chunk_s, loop.first_n = time.perf_counter() - t0, len(df)
@@ -209,7 +224,8 @@ def _finish_run_dir(rd: RunDir, meta: dict, inv: dict, results: pd.DataFrame) ->
     meta.update(status="complete", wall_time_s=sum(r["wall_time_s"] for r in meta["invocations"]),
                 engagements_per_s=inv["engagements_per_s"],
                 engagement_steps_per_s=inv["engagement_steps_per_s"],
-                compiles=inv["compiles"], summary=summarize(results))
+                compiles=inv["compiles"], summary=summarize(results),
+                results_sha256=file_sha256(rd.results))    # load_run checks it
     rd.write_meta(meta)
 
 
@@ -237,7 +253,18 @@ def run_plan(plan: Plan, out=None, chunk: int | None = None, resume: bool = Fals
     rd = RunDir(out) if out is not None else None
     stored: dict = {}
     if rd is not None:
-        chunk, stored = open_run_dir(rd, plan, chunk, resume)
+        chunk, stored = open_run_dir(rd, plan, chunk, resume)     # locks rd
+    try:
+        return _run_locked(plan, rd, chunk, stored, clock, progress, devices, scheduler)
+    finally:
+        if rd is not None:
+            rd.unlock()
+
+
+def _run_locked(plan: Plan, rd: RunDir | None, chunk, stored: dict, clock: _Clock, progress,
+                devices, scheduler) -> pd.DataFrame:
+    """:func:`run_plan` once the run directory (if any) is open and locked."""
+    N = len(plan.table)
     chunk = _chunk_size(chunk, plan)
     n_chunks = -(-N // chunk)
     runner = ChunkRunner(plan.config, plan.study.seed, devices)
@@ -268,7 +295,9 @@ def summarize(df: pd.DataFrame) -> dict:
     """Headline numbers of a results table.
 
     ``violations`` are the failures (:func:`jaxguide.model.metrics.failed`)
-    whose state stayed finite; ``nonfinite`` the others.
+    whose state stayed finite; ``nonfinite`` the others; ``failures`` both.  The
+    steady-state fractions leave out the finite engagements whose ε_ss window was
+    empty (``ss_not_evaluated``, :func:`jaxguide.model.metrics.ss_evaluated`).
     """
     n = len(df)
     status = df["status"].astype(str)
@@ -281,14 +310,17 @@ def summarize(df: pd.DataFrame) -> dict:
     if np.isfinite(margins).any():
         i = int(np.nanargmin(margins))
         worst, worst_id = float(margins[i]), int(finite["id"].iloc[i])
-    applicable = df["ss_bound_corrected"].notna() & (status != "nonfinite")
-    tight = df["k2_condition_met_tight"].astype(bool)
+    judged = ss_evaluated(df) | nonfinite      # a non-finite run does not hold a bound
+    applicable = df["ss_bound_corrected"].notna() & (status != "nonfinite") & judged
+    tight = df["k2_condition_met_tight"].astype(bool) & judged
     frac = lambda s: float(s.mean()) if len(s) else math.nan  # noqa: E731
     return {
         "engagements": n, "violations": viol, "violation_rate": viol / n if n else math.nan,
-        "nonfinite": nonf, "worst_margin_min": worst, "worst_margin_id": worst_id,
-        "ss_bound_holds": frac(df["ss_bound_holds"].astype(bool)),
-        "ss_bound_corrected_holds": frac(df["ss_bound_corrected_holds"].astype(bool)),
+        "nonfinite": nonf, "failures": int(failed(df).sum()),
+        "worst_margin_min": worst, "worst_margin_id": worst_id,
+        "ss_not_evaluated": int((~judged).sum()),
+        "ss_bound_holds": frac(df.loc[judged, "ss_bound_holds"].astype(bool)),
+        "ss_bound_corrected_holds": frac(df.loc[judged, "ss_bound_corrected_holds"].astype(bool)),
         "ss_bound_corrected_applicable": int(applicable.sum()),
         "ss_bound_corrected_holds_applicable": frac(df.loc[applicable, "ss_bound_corrected_holds"].astype(bool)),
         "k2_condition_met_tight": int(tight.sum()),
@@ -305,10 +337,13 @@ def format_summary(s: dict) -> str:
         f"engagements:        {s['engagements']}",
         f"violations:         {s['violations']} ({pct(s['violation_rate'])})",
         f"nonfinite:          {s['nonfinite']}",
+        f"failures:           {s['failures']} (failures = violations + non-finite)",
         f"worst margin_min:   {worst}",
         f"ss bound (printed)   holds: {pct(s['ss_bound_holds'])} of all; "
         f"{pct(s['ss_bound_holds_k2_tight'])} where K2 > sup|Delta| ({s['k2_condition_met_tight']})",
         f"ss bound (corrected) holds: {pct(s['ss_bound_corrected_holds'])} of all; "
         f"{pct(s['ss_bound_corrected_holds_applicable'])} where derived "
         f"({s['ss_bound_corrected_applicable']})",
+        *([f"ss bound not evaluated: {s['ss_not_evaluated']} (empty eps_ss window: "
+           "ss_fraction x n_steps < 1)"] if s["ss_not_evaluated"] else []),
     ])

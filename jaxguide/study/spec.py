@@ -71,6 +71,9 @@ class Study:
     dispersions: list[Dispersion] = field(default_factory=list)
     raw: dict = field(default_factory=dict)
     text: str | None = None    # the source text when read from a file
+    replicates: int = 1        # independent randomizations of an lhs / sobol design per cell
+    hold: str = "inertial"     # [sim] hold: SimConfig.hold
+    lag: str = "vector"        # [sim] lag: SimConfig.lag
 
     @property
     def n_cells(self) -> int:
@@ -90,7 +93,7 @@ class Study:
         Grid values and distribution parameters spell Inf/NaN as ``"inf"`` etc.;
         fixed values are kept as given (so existing fingerprints stay valid).
         """
-        return {
+        out = {
             "seed": self.seed, "samples": self.samples, "sampler": self.sampler,
             "sim": {"tf": self.tf, "dt": self.dt, "integrator": self.integrator,
                     "law": self.law, "ss_fraction": self.ss_fraction},
@@ -100,6 +103,12 @@ class Study:
             "dispersions": [[d.source.name, {k: _repr_nonfinite(v) for k, v in d.dist.canonical().items()}]
                             for d in self.dispersions],
         }
+        if self.replicates != 1:      # only then: the fingerprints of existing studies stay
+            out["replicates"] = self.replicates
+        for key, default in (("hold", "inertial"), ("lag", "vector")):   # likewise
+            if getattr(self, key) != default:
+                out["sim"][key] = getattr(self, key)
+        return out
 
     def fingerprint(self) -> str:
         blob = json.dumps(self.canonical(), sort_keys=True, default=_repr_nonfinite)
@@ -109,4 +118,5 @@ class Study:
         return SimConfig.from_duration(self.tf, self.dt, integrator=self.integrator, law=self.law,
                                        random_inputs=bool(random_inputs),
                                        ss_fraction=self.ss_fraction,
-                                       plant=resolve_plant(self.plant)[0])
+                                       plant=resolve_plant(self.plant)[0], hold=self.hold,
+                                       lag=self.lag)

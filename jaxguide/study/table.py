@@ -9,7 +9,8 @@ order over the axes, first axis slowest), then sample.
 
 Randomness: the dispersion draws of grid cell ``c`` come from
 ``numpy.random.SeedSequence([seed, c])`` (and, for ``lhs``/``sobol``, a
-space-filling design of ``samples`` points per cell; :func:`unit_samples`),
+space-filling design of ``samples`` points per cell, or ``replicates``
+independent designs of samples/replicates points; :func:`unit_samples`),
 so the table depends only on the study, never on chunking.  In-simulation
 randomness uses the key of each engagement (:func:`jaxguide.sim.draws.engagement_keys`).
 
@@ -36,7 +37,7 @@ from jaxguide.model.plants import resolve_plant
 from jaxguide.model.params import EngagementParams, SimConfig, TargetSpec
 from jaxguide.sim import validation
 from jaxguide.sim.validation import InputError
-from jaxguide.study import schema
+from jaxguide.study import designs, schema
 from jaxguide.study.spec import Study
 
 # --------------------------------------------------------------------------- columns <-> pytrees
@@ -167,26 +168,54 @@ def cell_grid_values(study: Study) -> list[np.ndarray]:
 def _qmc_engine(kind: str, d: int, rng: np.random.Generator):
     cls = qmc.LatinHypercube if kind == "lhs" else qmc.Sobol
     try:
-        return cls(d, rng=rng)
+        return cls(d, rng=rng)      # scrambled (the default): a randomized design
     except TypeError:   # scipy < 1.15
         return cls(d, seed=rng)
 
 
-def unit_samples(study: Study, cell: int, d: int) -> np.ndarray:
-    """u in (0, 1)^(samples x d) of grid cell ``cell``: a function of (seed, cell) only."""
-    n = study.samples
+def _one_design(kind: str, m: int, d: int, rng: np.random.Generator) -> np.ndarray:
+    """m points in [0, 1)^d: i.i.d. uniforms (``random``) or one randomized LHS / Sobol design."""
     if d == 0:
-        return np.zeros((n, 0))
-    rng = np.random.default_rng(np.random.SeedSequence([study.seed, cell]))
-    if study.sampler == "random":
-        u = rng.random((n, d))
-    else:
-        engine = _qmc_engine(study.sampler, d, rng)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")   # Sobol balance warning for n not a power of 2
-            u = engine.random(n)
-    tiny = np.finfo(float).eps
+        return np.zeros((m, 0))
+    if kind == "random":
+        return rng.random((m, d))
+    if kind in designs.DESIGNS:      # sensitivity designs (Saltelli, Morris)
+        return designs.unit_design(kind, m, d, rng)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # Sobol balance warning for m not a power of 2
+        return _qmc_engine(kind, d, rng).random(m)
+
+
+def _open_cube(u: np.ndarray) -> np.ndarray:
+    tiny = np.finfo(float).eps      # the inverse-CDF mapping needs 0 < u < 1
     return np.clip(u, tiny, 1.0 - tiny)
+
+
+def replicated_design(kind: str, n: int, d: int, replicates: int,
+                      seq: np.random.SeedSequence) -> np.ndarray:
+    """R = ``replicates`` independent randomizations of a design, n/R points each, stacked
+    (replicate r: rows r·n/R … (r+1)·n/R − 1, drawn from the r-th child of ``seq``).
+
+    Independent Latin hypercubes, or independently scrambled Sobol sequences:
+    the replicate estimates are then i.i.d., which is what an interval for a
+    space-filling design needs (:mod:`jaxguide.analysis.intervals`).
+    """
+    m = n // int(replicates)
+    blocks = [_one_design(kind, m, d, np.random.default_rng(c)) for c in seq.spawn(int(replicates))]
+    return _open_cube(np.concatenate(blocks, axis=0) if blocks else np.zeros((0, d)))
+
+
+def unit_samples(study: Study, cell: int, d: int) -> np.ndarray:
+    """u in (0, 1)^(samples x d) of grid cell ``cell``: a function of (seed, cell) only.
+
+    With ``replicates`` R > 1 and an lhs / sobol sampler the cell's samples are R
+    independent designs of samples/R points (:func:`replicated_design`); i.i.d.
+    draws (``random``) are the same whatever R.
+    """
+    seq = np.random.SeedSequence([study.seed, cell])
+    if study.replicates > 1 and study.sampler != "random":
+        return replicated_design(study.sampler, study.samples, d, study.replicates, seq)
+    return _open_cube(_one_design(study.sampler, study.samples, d, np.random.default_rng(seq)))
 
 
 # --------------------------------------------------------------------------- expansion

@@ -1,0 +1,98 @@
+"""The report's "What drives failures" section, when the run directory holds a sensitivity study.
+
+``jaxguide report DIR`` on a run directory whose study samples a sensitivity
+design (``jaxguide sensitivity``; :mod:`jaxguide.study.designs`) adds this
+section (:func:`section`) and a ``sensitivity`` entry to ``summary.json``
+(:func:`sensitivity_summary`): per output, the inputs ranked by their total
+Sobol index (or Morris μ*), with the bootstrap half-widths and the bar charts
+of the failure indicator and the margin.  The indices are those of
+``DIR/indices.csv`` when the sensitivity command wrote it, else computed from
+the results (:func:`jaxguide.analysis.sensitivity.indices_table`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from jaxguide.analysis import sensitivity as sens
+from jaxguide.analysis.document import Doc
+from jaxguide.study.parse import load_study
+from jaxguide.study.rundir import RunDir, load_results
+
+#: the outputs the section shows a figure of
+FIGURE_OUTPUTS = ("failed", "margin_min")
+
+
+def _indices(run_dir) -> pd.DataFrame:
+    path = Path(run_dir) / sens.INDICES_FILE
+    if path.is_file():
+        return pd.read_csv(path, keep_default_na=False, na_values=["NaN"])
+    study = load_study(RunDir(run_dir).study)
+    return sens.indices_table(study, load_results(run_dir))
+
+
+def _key(table: pd.DataFrame) -> str:
+    return "ST" if "ST" in table else "mu_star"
+
+
+def _ranking(table: pd.DataFrame) -> dict:
+    """Per output: inputs ordered by ST (mu_star), largest first, or the reason there is none."""
+    key, out = _key(table), {}
+    first = table if "cell" not in table else table[table["cell"] == table["cell"].min()]
+    for name, sub in first.groupby("output", sort=False):
+        ok = sub.dropna(subset=[key]).sort_values(key, ascending=False)
+        note = str(sub["note"].iloc[0]) if "note" in sub and len(sub) else ""
+        out[str(name)] = {"inputs": ok["input"].tolist(), key: ok[key].round(4).tolist(),
+                          "note": note}
+    return out
+
+
+def sensitivity_summary(run_dir) -> dict | None:
+    """The indices' method, file and ranking (None: not a sensitivity run)."""
+    if not sens.is_sensitivity_run(run_dir):
+        return None
+    table = _indices(run_dir)
+    method = "sobol" if "ST" in table else "morris"
+    return {"method": method, "indices_file": str(Path(run_dir) / sens.INDICES_FILE),
+            "ranking": _ranking(table)}
+
+
+def _explain(method: str) -> str:
+    if method == "sobol":
+        return ("Sobol indices from a Saltelli design: S1 is the share of the output's variance "
+                "explained by the input alone, ST the share it takes part in, interactions "
+                "included (Saltelli 2010 and Jansen estimators); ± is the bootstrap half-width. "
+                "ST ≫ S1 means the input acts through interactions; ST ≈ 0, that fixing it "
+                "changes nothing.")
+    return ("Morris elementary effects: μ* is the mean absolute change of the output when the "
+            "input moves by Δ of its range (a screening measure), σ their spread (non-linearity "
+            "or interactions).")
+
+
+def _top_line(rank: dict, key: str) -> str:
+    if not rank["inputs"]:
+        return rank["note"] or "undefined"
+    return ", ".join(f"{i} ({v:.2f})" for i, v in list(zip(rank["inputs"], rank[key]))[:3])
+
+
+def section(doc: Doc, run_dir) -> None:
+    """Add "What drives failures" to ``doc`` if ``run_dir`` holds a sensitivity study."""
+    summary = sensitivity_summary(run_dir)
+    if summary is None:
+        return
+    table = _indices(run_dir)
+    key = _key(table)
+    doc.h(1, "What drives failures")
+    doc.p(_explain(summary["method"]) + (" With a grid: the indices of the first cell; "
+                                         "indices.csv holds every cell." if "cell" in table else ""))
+    doc.ul([f"**{out}**: {_top_line(r, key)}" for out, r in summary["ranking"].items()])
+    first = table if "cell" not in table else table[table["cell"] == table["cell"].min()]
+    for out in FIGURE_OUTPUTS:
+        sub = first[first["output"] == out]
+        if len(sub):
+            doc.figure(f"sensitivity_{out}", sens.bar_chart(sub, out),
+                       f"{out}: {key} per input (bars: bootstrap half-widths)")
+    cols = [c for c in (sens.SOBOL_COLUMNS if key == "ST" else sens.MORRIS_COLUMNS) if c in first]
+    doc.table(first.sort_values(["output", key], ascending=[True, False])[cols].reset_index(drop=True))

@@ -1,0 +1,93 @@
+"""jaxguide certify: sign a gain set off, drawing engagements until the evidence decides.
+
+certify STUDY.toml (--cell N | --set K1=V,K2=V) --target-p P --confidence C --out DIR
+        [--max-samples M] [--batch B] [--seed S] [--resume] [--chunk N] [--devices N]
+    Draw i.i.d. engagements of one gain set (a grid cell of the study, or the
+    values given) in batches of B through the sweep engine and stop as soon as
+    an anytime-valid confidence sequence for the failure probability p lies
+    below P (certified) or above it (refuted); inconclusive after M.  Writes
+    DIR/certificate.json (verdict, n, k, p_hat, lower, upper, method,
+    target_p, confidence, study fingerprint, code revision) and
+    DIR/certificate.html; each batch is a run directory DIR/batches/batch_NNNN
+    and --resume continues an interrupted certification.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from jaxguide.cli import args as checks
+from jaxguide.cli.sweep import _configure_devices
+
+
+def parse_set(text: str) -> dict[str, float]:
+    """``K1=0.002,K2=40`` -> ``{"K1": 0.002, "K2": 40.0}``."""
+    out = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or not name.strip():
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise checks.input_error(f"--set: {item!r} is not NAME=NUMBER; allowed: a comma-separated "
+                                     "list like K1=0.002,K2=40") from None
+    return out
+
+
+def _progress(state, b) -> None:
+    print(f"certify: batch {b}: {state['k']} failures in {state['n']} engagements "
+          f"({state['verdict']})", file=sys.stderr)
+
+
+def cmd_certify(args) -> int:
+    if (args.cell is None) == (args.set is None):
+        raise checks.input_error("--cell / --set: give exactly one of them")
+    values = parse_set(args.set) if args.set is not None else None
+    if args.cell is not None:
+        checks.check_int("--cell", args.cell, 0)
+    for flag, v in (("--target-p", args.target_p), ("--confidence", args.confidence)):
+        if not 0.0 < v < 1.0:       # NaN fails too
+            raise checks.out_of_range(flag, f"{v:g}", f"0 < {flag.lstrip('-')} < 1")
+    checks.check_min("--max-samples", args.max_samples)
+    checks.check_min("--batch", args.batch)
+    if args.seed is not None:
+        checks.check_seed("--seed", args.seed)
+    checks.check_devices("--devices", args.devices)
+    checks.check_file("STUDY", args.study)
+    checks.check_out("--out", args.out)
+    _configure_devices(args.devices)   # before the library starts JAX's backend
+    from jaxguide.analysis import certify  # lazy: keeps --help fast (imports JAX)
+
+    cert = certify.run_certification(
+        args.study, args.out, args.target_p, args.confidence, args.max_samples, cell=args.cell,
+        values=values, batch=args.batch, seed=args.seed, resume=args.resume, progress=_progress,
+        chunk=args.chunk, devices=args.devices)
+    print(f"verdict:            {cert['verdict']} (target p < {cert['target_p']:g} at "
+          f"{cert['confidence']:g})")
+    print(f"evidence:           {cert['k']} failures in {cert['n']} engagements, "
+          f"{100 * cert['confidence']:g} % confidence sequence [{cert['lower']:.3g}, {cert['upper']:.3g}]")
+    print(f"fixed-size rule:    {cert['fixed_rule_n']} engagements with no failure")
+    print(f"certificate:        {args.out}/{certify.CERTIFICATE_FILE}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("certify", help="sequential certification of one gain set",
+                              description=__doc__.split("\n\n")[1])
+    p.add_argument("study", help="study TOML file (see studies/)")
+    p.add_argument("--cell", type=int, default=None, help="the study's grid cell to certify")
+    p.add_argument("--set", default=None, metavar="K1=V,K2=V",
+                   help="the gain set to certify (every grid axis, and any fixed parameter)")
+    p.add_argument("--target-p", type=float, required=True, help="failure probability to certify below")
+    p.add_argument("--confidence", type=float, default=0.95, help="confidence level (default 0.95)")
+    p.add_argument("--max-samples", type=int, default=20000,
+                   help="budget of engagements (default 20000)")
+    p.add_argument("--batch", type=int, default=500, help="engagements per batch (default 500)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the batches (default: the study's; batches are always fresh draws)")
+    p.add_argument("--out", required=True, help="certification directory")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted certification")
+    p.add_argument("--chunk", type=int, default=None, help="engagements per compiled chunk")
+    p.add_argument("--devices", type=int, default=None, help="devices to split chunks over")
+    p.set_defaults(func=cmd_certify)

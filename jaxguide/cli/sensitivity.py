@@ -1,0 +1,79 @@
+"""jaxguide sensitivity: which dispersed input drives failures, margin, steady state, effort.
+
+sensitivity STUDY.toml --out DIR [--method sobol|morris] [--samples N] [--grid-inputs]
+            [--bootstrap B] [--confidence C] [--chunk N] [--resume] [--devices N]
+            [--scheduler tcp://HOST:PORT]
+    Turn the study into its sensitivity study (a Saltelli design of N base
+    samples, N (D + 2) engagements per grid cell, or N Morris trajectories,
+    N (D + 1); D = the number of dispersions, plus the grid axes as uniform
+    inputs with --grid-inputs), run it through the sweep engine into DIR (a
+    run directory like any other: resumable, Dask-able, rerun by id) and write
+    DIR/indices.csv (output, input, S1, S1_conf, ST, ST_conf, or mu_star,
+    sigma, ...) and a bar chart per output, DIR/indices_OUTPUT.png.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from jaxguide.cli import args as checks
+from jaxguide.cli.sweep import _SweepBar, _configure_devices
+
+
+def _print_top(table) -> None:
+    """The largest index of each output (what drives it)."""
+    key = "ST" if "ST" in table else "mu_star"
+    for out, sub in table.groupby("output", sort=False):
+        sub = sub.dropna(subset=[key])
+        if not len(sub):
+            print(f"{out:12s} undefined: {table.loc[table['output'] == out, 'note'].iloc[0]}")
+            continue
+        top = sub.sort_values(key, ascending=False).head(3)
+        print(f"{out:12s} " + ", ".join(f"{r['input']} {key} {r[key]:.3f}" for _, r in top.iterrows()))
+
+
+def cmd_sensitivity(args) -> int:
+    for flag in ("chunk", "samples"):
+        if getattr(args, flag) is not None:
+            checks.check_min(f"--{flag}", getattr(args, flag), 2 if flag == "samples" else 1)
+    checks.check_int("--bootstrap", args.bootstrap, 0)
+    if not 0.0 < args.confidence < 1.0:       # NaN fails too
+        raise checks.out_of_range("--confidence", f"{args.confidence:g}", "0 < confidence < 1")
+    checks.check_devices("--devices", args.devices)
+    checks.check_file("STUDY", args.study)
+    checks.check_out("--out", args.out)
+    _configure_devices(args.devices)   # before the library starts JAX's backend
+    from jaxguide.analysis import sensitivity  # lazy: keeps --help fast (imports JAX)
+
+    table = sensitivity.run_sensitivity(
+        args.study, args.out, method=args.method, samples=args.samples,
+        grid_inputs=args.grid_inputs, n_boot=args.bootstrap, confidence=args.confidence,
+        chunk=args.chunk, resume=args.resume, progress=_SweepBar(), devices=args.devices,
+        scheduler=args.scheduler)
+    print(f"sensitivity: {args.method}, {table['input'].nunique()} inputs", file=sys.stderr)
+    _print_top(table)
+    print(f"indices:            {args.out}/{sensitivity.INDICES_FILE}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sensitivity", help="Sobol / Morris sensitivity of a study's outputs",
+                              description=__doc__.split("\n\n")[1])
+    p.add_argument("study", help="study TOML file (see studies/)")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--method", choices=("sobol", "morris"), default="sobol",
+                   help="sobol: S1/ST by Saltelli sampling (default); morris: mu*, sigma screening")
+    p.add_argument("--samples", type=int, default=None,
+                   help="base samples N (sobol) or trajectories (morris); default: the study's")
+    p.add_argument("--grid-inputs", action="store_true",
+                   help="treat the grid axes as inputs (uniform over each axis's range)")
+    p.add_argument("--bootstrap", type=int, default=500,
+                   help="bootstrap replicates of the confidence half-widths (default 500)")
+    p.add_argument("--confidence", type=float, default=0.95,
+                   help="level of the bootstrap half-widths (default 0.95)")
+    p.add_argument("--chunk", type=int, default=None, help="engagements per compiled chunk")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--devices", type=int, default=None, help="devices to split chunks over")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run the chunks on this Dask distributed scheduler's workers")
+    p.set_defaults(func=cmd_sensitivity)
