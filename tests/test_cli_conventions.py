@@ -12,7 +12,7 @@ import time
 import pytest
 
 from jaxguide import __version__, cli
-from jaxguide.cli.sweep import _SweepBar
+from jaxguide.cli.progress import SweepBar
 from jaxguide.study.runner import Progress
 
 
@@ -84,7 +84,7 @@ def test_figure_format_option(cmd):
 
 def test_sweep_bar_plain_lines_when_not_a_terminal():
     out = io.StringIO()
-    bar = _SweepBar(out, every_s=3600.0)
+    bar = SweepBar(out, every_s=3600.0)
     bar(Progress(0, 10, 0.0, 0.0, float("inf"), phase="compiling"))
     bar(Progress(4, 10, 1.0, 4.0, 1.5))             # within every_s: no line
     bar(Progress(10, 10, 2.0, 5.0, 0.0))
@@ -99,7 +99,7 @@ def test_sweep_bar_in_place_on_a_terminal():
         def isatty(self):
             return True
     out = Tty()
-    bar = _SweepBar(out)
+    bar = SweepBar(out)
     bar(Progress(0, 10, 0.0, 0.0, float("inf"), phase="compiling"))
     bar(Progress(10, 10, 2.0, 5.0, 0.0))
     text = out.getvalue()

@@ -34,7 +34,7 @@ from jaxguide.analysis.rerun import write_engagement_dir
 from jaxguide.model.disturbances import DISTURBANCE_PRESETS
 from jaxguide.model.metrics import METRIC_NAMES
 from jaxguide.model.params import EngagementParams, Gains, Limits, SimConfig
-from jaxguide.model.plants import PLANT_CHOICES, resolve_plant
+from jaxguide.model.plants import resolve_plant
 from jaxguide.model.scenarios import SCENARIOS, paper_scenario
 from jaxguide.sim import simulate as integrate
 from jaxguide.sim import sitl

@@ -43,7 +43,7 @@ from jaxguide.study.rundir import (RunDir, atomic_parquet, atomic_write_bytes, w
                                    x64_enabled)
 from jaxguide.study.runner import code_revision, device_description, summarize
 from jaxguide.study.spec import Study
-from jaxguide.study.table import (Plan, _period_steps_column, base_columns, needs_random_inputs,
+from jaxguide.study.table import (Plan, period_steps_column, base_columns, needs_random_inputs,
                                   params_from_table, unit_samples)
 from jaxguide.study.toml_io import study_text
 
@@ -114,7 +114,7 @@ class _Rows:
             for j, dsp in enumerate(self.study.dispersions):
                 for col in dsp.source.columns:
                     cols[col] = dsp.dist.ppf(u[:, j])
-        steps = _period_steps_column(cols["guidance_dt"], self.study.dt)
+        steps = period_steps_column(cols["guidance_dt"], self.study.dt)
         return pd.DataFrame({**front, **cols, "guidance_period_steps": steps})
 
     def round_table(self, wanted: list[sm.Cell], first_id: int) -> pd.DataFrame:

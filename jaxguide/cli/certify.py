@@ -17,7 +17,7 @@ from __future__ import annotations
 import sys
 
 from jaxguide.cli import args as checks
-from jaxguide.cli.sweep import _configure_devices
+from jaxguide.cli.progress import configure_devices
 
 
 def parse_set(text: str) -> dict[str, float]:
@@ -56,7 +56,7 @@ def cmd_certify(args) -> int:
     checks.check_devices("--devices", args.devices)
     checks.check_file("STUDY", args.study)
     checks.check_out("--out", args.out)
-    _configure_devices(args.devices)   # before the library starts JAX's backend
+    configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.analysis import certify  # lazy: keeps --help fast (imports JAX)
 
     cert = certify.run_certification(

@@ -18,7 +18,7 @@ from __future__ import annotations
 import sys
 
 from jaxguide.cli import args as checks
-from jaxguide.cli.sweep import _configure_devices
+from jaxguide.cli.progress import configure_devices
 
 
 def _check(args) -> tuple[str, str]:
@@ -41,7 +41,7 @@ def _check(args) -> tuple[str, str]:
 
 def cmd_map(args) -> int:
     names = _check(args)
-    _configure_devices(args.devices)   # before the library starts JAX's backend
+    configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.analysis import safemap_run  # lazy: keeps --help fast (imports JAX)
     from jaxguide.study.parse import load_study  # lazy: keeps --help fast
 

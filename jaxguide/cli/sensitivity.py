@@ -17,7 +17,7 @@ from __future__ import annotations
 import sys
 
 from jaxguide.cli import args as checks
-from jaxguide.cli.sweep import _SweepBar, _configure_devices
+from jaxguide.cli.progress import SweepBar, configure_devices
 
 
 def _print_top(table) -> None:
@@ -42,13 +42,13 @@ def cmd_sensitivity(args) -> int:
     checks.check_devices("--devices", args.devices)
     checks.check_file("STUDY", args.study)
     checks.check_out("--out", args.out)
-    _configure_devices(args.devices)   # before the library starts JAX's backend
+    configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.analysis import sensitivity  # lazy: keeps --help fast (imports JAX)
 
     table = sensitivity.run_sensitivity(
         args.study, args.out, method=args.method, samples=args.samples,
         grid_inputs=args.grid_inputs, n_boot=args.bootstrap, confidence=args.confidence,
-        chunk=args.chunk, resume=args.resume, progress=_SweepBar(), devices=args.devices,
+        chunk=args.chunk, resume=args.resume, progress=SweepBar(), devices=args.devices,
         scheduler=args.scheduler)
     print(f"sensitivity: {args.method}, {table['input'].nunique()} inputs", file=sys.stderr)
     _print_top(table)

@@ -15,65 +15,12 @@ sweep STUDY.toml --out DIR [--chunk N] [--resume] [--samples N] [--devices N] [-
 
 from __future__ import annotations
 
-import math
 import os
-import shutil
 import sys
 import time
 
 from jaxguide.cli import args as checks
-
-
-def _configure_devices(n: int | None) -> None:
-    """One host device per core (XLA's CPU client runs a fused loop on one thread).
-
-    Must run before JAX starts its backend; silently a no-op afterwards.
-    """
-    import jax  # lazy: keeps --help fast
-
-    n = checks.check_min("--devices", int(n or os.cpu_count() or 1))
-    try:
-        jax.config.update("jax_num_cpu_devices", n)
-    except Exception:
-        pass
-
-
-class _SweepBar:
-    """The sweep's progress on stderr (tqdm): a bar in place on a terminal, else a plain line
-    at the start, every ``every_s`` seconds and at the end; "compiling…" until the first
-    chunk is back (it compiles the program)."""
-
-    LINE = "{desc}: {n_fmt}/{total_fmt} engagements ({percentage:.1f}%), {rate_noinv_fmt}, ETA {remaining}"
-    BAR = "{desc}: {n_fmt}/{total_fmt} engagements ({percentage:.1f}%) |{bar:20}| {rate_noinv_fmt}, ETA {remaining}"
-
-    def __init__(self, stream=None, every_s: float = 10.0):
-        self.stream = stream if stream is not None else sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", None) and self.stream.isatty())
-        self.every_s, self.last, self.bar = every_s, -math.inf, None
-
-    def __call__(self, p) -> None:
-        from tqdm import tqdm  # lazy: keeps --help fast
-
-        desc = "sweep (compiling…)" if p.phase == "compiling" else "sweep"
-        final = p.done >= p.total
-        if self.tty:
-            if self.bar is None:
-                self.bar = tqdm(total=p.total, initial=p.done, desc=desc, unit=" eng",
-                                file=self.stream, bar_format=self.BAR,
-                                ncols=min(shutil.get_terminal_size().columns, 120))
-            self.bar.set_description_str(desc, refresh=False)
-            self.bar.update(p.done - self.bar.n)
-            if final:
-                self.bar.close()
-            return
-        now = time.monotonic()
-        if final or p.phase == "compiling" or now - self.last >= self.every_s:
-            self.last = now
-            rate = p.rate if 0 < p.rate < math.inf else None
-            self.stream.write(tqdm.format_meter(p.done, p.total, p.elapsed_s, prefix=desc,
-                                                unit=" eng", rate=rate, bar_format=self.LINE)
-                              + "\n")
-            self.stream.flush()
+from jaxguide.cli.progress import SweepBar, configure_devices
 
 
 def cmd_sweep(args) -> int:
@@ -83,7 +30,7 @@ def cmd_sweep(args) -> int:
     checks.check_devices("--devices", args.devices)
     checks.check_file("STUDY", args.study)
     checks.check_out("--out", args.out)
-    _configure_devices(args.devices)   # before the library starts JAX's backend
+    configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.study import rundir, runner  # lazy: keeps --help fast (imports JAX)
     from jaxguide.study.parse import load_study  # lazy: keeps --help fast
     from jaxguide.study.table import expand  # lazy: keeps --help fast
@@ -96,7 +43,7 @@ def cmd_sweep(args) -> int:
               f"engagements, {plan.config.n_steps} steps of {plan.config.dt:g} s", file=sys.stderr)
     t0 = time.perf_counter()
     df = runner.run_plan(plan, out=args.out, chunk=args.chunk, resume=args.resume,
-                        progress=None if args.quiet else _SweepBar(), devices=args.devices,
+                        progress=None if args.quiet else SweepBar(), devices=args.devices,
                         scheduler=getattr(args, "scheduler", None))
     wall = time.perf_counter() - t0
     run = df.attrs.get("run", {})

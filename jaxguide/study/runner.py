@@ -249,7 +249,6 @@ def run_plan(plan: Plan, out=None, chunk: int | None = None, resume: bool = Fals
             come back and are written here exactly as in a local run.
     """
     clock = _Clock.start()
-    N = len(plan.table)
     rd = RunDir(out) if out is not None else None
     stored: dict = {}
     if rd is not None:

@@ -255,7 +255,7 @@ def _input_columns(study: Study, cell: np.ndarray, front: dict) -> dict[str, np.
     return cols
 
 
-def _period_steps_column(guidance_dt: np.ndarray, dt: float) -> np.ndarray:
+def period_steps_column(guidance_dt: np.ndarray, dt: float) -> np.ndarray:
     uniq, inv = np.unique(guidance_dt, return_inverse=True)
     return np.array([validation.guidance_period_steps(float(h), dt) for h in uniq],
                     dtype=np.int64)[inv.reshape(-1)]
@@ -274,7 +274,7 @@ def expand(study: Study, validate: bool = True, warn: bool = True) -> Plan:
     sample = np.tile(np.arange(S, dtype=np.int64), n_cells)
     front: dict[str, np.ndarray] = {"id": np.arange(N, dtype=np.int64), "cell": cell, "sample": sample}
     cols = _input_columns(study, cell, front)
-    steps = _period_steps_column(cols["guidance_dt"], study.dt)
+    steps = period_steps_column(cols["guidance_dt"], study.dt)
     table = pd.DataFrame({**front, **cols, "guidance_period_steps": steps})
     config = study.config(needs_random_inputs(table))
     plan = Plan(study, table, config)
