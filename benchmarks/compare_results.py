@@ -23,11 +23,12 @@ import pandas as pd
 
 
 def differing_columns(a: pd.DataFrame, b: pd.DataFrame) -> list[str]:
-    """Columns whose values differ in any bit (NaN == NaN); shape or name changes included."""
-    if list(a.columns) != list(b.columns) or len(a) != len(b):
-        return sorted(set(a.columns) ^ set(b.columns)) or ["<row count>"]
-    out = []
-    for c in a.columns:
+    """Columns whose values differ in any bit (NaN == NaN); a column in only one of the two is
+    listed as ``+name`` (only in B: added) or ``-name`` (only in A), the shared ones compared."""
+    if len(a) != len(b):
+        return ["<row count>"]
+    out = [f"-{c}" for c in a.columns if c not in b] + [f"+{c}" for c in b.columns if c not in a]
+    for c in (c for c in a.columns if c in b):
         x, y = a[c].to_numpy(), b[c].to_numpy()
         if x.dtype.kind == "f":
             same = np.array_equal(x.view(np.uint8), y.view(np.uint8)) if x.dtype == y.dtype else False

@@ -35,6 +35,7 @@ from jaxguide.analysis.document import Doc
 from jaxguide.analysis.report_render import SS_REFS
 from jaxguide.analysis.report_summary import compute_summary
 from jaxguide.analysis.steady_state import reaching_time_estimate
+from jaxguide.model import metrics
 from jaxguide.sim import jsonio
 from jaxguide.study.rundir import load_run
 
@@ -183,7 +184,28 @@ def test_summary_json_numbers(built, run_dir):
     assert printed["finite engagements"] == int((~df["nonfinite"]).sum())
     assert ss["window_start_s"] == pytest.approx(0.8 * 3.0)
     assert printed["reached before window"] + ss["not_reached"] == printed["finite engagements"]
-    assert summary["convergence_time_definition"].startswith("for 2 re-simulated")
+    assert summary["convergence_time_definition"].startswith(
+        "for every engagement (the streamed metric t_settle)")
+
+
+def test_streamed_convergence_time_agrees_with_resimulated(run_dir):
+    """At the streamed band the report's t_conv is every engagement's t_settle; at another band
+    it re-simulates trajectories (sampled every 0.02 s), whose settling time can only be
+    earlier than the step-resolution one, or at most one step (0.01 s) later; never settled
+    (∞) is seen by both."""
+    run = load_run(run_dir)
+    s = compute_summary(run, worst=0, conv_samples=2, sensitivities=False)
+    np.testing.assert_array_equal(s.df["t_conv"], run.df["t_settle"])
+    band = metrics.SETTLE_BAND * (1 + 1e-6)      # the same band, but not the streamed one
+    r = compute_summary(run, worst=0, conv_samples=2, conv_tol=band, sensitivities=False)
+    assert r.conv_note.startswith("for 2 re-simulated")
+    got = r.df["t_conv"].dropna()
+    assert len(got) == 2 * run.df["cell"].nunique()
+    want = run.df.loc[got.index, "t_settle"]
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    fin = np.isfinite(want)
+    assert fin.any() and (got[fin] <= want[fin] + 0.011).all()
+    assert (np.abs(got[fin] - want[fin]) <= 0.011).mean() >= 0.8
 
 
 def test_reruns_reproduce_the_stored_metrics(built, run_dir):
@@ -271,7 +293,7 @@ def test_summary_numbers_without_rendering(run_dir, built):
     assert s.cells["k"].tolist() == by_cell.tolist()
     assert s.cells[["grid.K1", "grid.K2"]].drop_duplicates().shape[0] == 6
     assert s.figure_axes == ["grid.K1", "grid.K2"] and s.pool_note == ""
-    assert s.conv_note == "not computed" and "t_conv" not in s.df
+    assert s.conv_note == "not computed" and "t_conv" not in s.df   # conv_samples=0
     ss = s.ss["table"][0]
     assert ss["bound"] == "printed" and ss["finite engagements"] == int((~df["nonfinite"]).sum())
     held = df.loc[~df["nonfinite"] & df["ss_bound_printed"].notna(), "ss_bound_holds"]
@@ -295,7 +317,8 @@ def test_summary_records_a_failed_resimulation(run_dir, monkeypatch):
         raise KeyError("target.V_T0")
 
     monkeypatch.setattr(resimulate, "simulate_rows", missing)
-    s = compute_summary(load_run(run_dir), worst=1, conv_samples=1, sensitivities=False)
+    s = compute_summary(load_run(run_dir), worst=1, conv_samples=1, conv_tol=0.2,
+                        sensitivities=False)
     assert s.conv_note.startswith("not computed: re-simulation failed (KeyError")
     assert s.worst.rerun_error.startswith("KeyError") and not s.worst.resimulated
     assert "rerun_margin_min" not in s.worst.groups[0].records[0]

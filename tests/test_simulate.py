@@ -238,7 +238,10 @@ def trajectory_metrics(traj, p: EngagementParams, cfg: SimConfig):
     out = eps <= -a
     out |= eps >= b
     t = traj["t"]
-    return dict(eps_min=eps.min(), eps_max=eps.max(), eps_final=eps[-1],
+    unsettled = np.flatnonzero(~(np.abs(eps) <= metrics.SETTLE_BAND * min(a, b)))
+    t_settle = (np.inf if unsettled.size and unsettled[-1] == len(t) - 1 else
+                t[unsettled[-1] + 1] if unsettled.size else t[0])
+    return dict(t_settle=t_settle, eps_min=eps.min(), eps_max=eps.max(), eps_final=eps[-1],
                 eps_ss=np.abs(eps[ss_start + 1:]).mean(), margin_min=np.minimum(b - eps, eps + a).min(),
                 r_min=r.min(), violated=out.any(), t_violation=t[out.argmax()] if out.any() else np.nan,
                 v_err_final=np.linalg.norm(traj["v_P"][-1]) - V_d,
@@ -247,7 +250,7 @@ def trajectory_metrics(traj, p: EngagementParams, cfg: SimConfig):
                 nonfinite=False)
 
 
-@pytest.mark.parametrize("case", ["safe", "violating"])
+@pytest.mark.parametrize("case", ["safe", "violating", "settling"])
 def test_streaming_metrics_equal_trajectory_metrics(x64, case):
     p = scenarios.paper_scenario("CVT", "uncertain").replace(
         target=TargetSpec.make(V_T0=2.0, gamma_T0=0.17, chi_T0=0.17, body_amax=(0.5, 1.0, 1.0)))
@@ -257,7 +260,11 @@ def test_streaming_metrics_equal_trajectory_metrics(x64, case):
         p = p.replace(bounds=Bounds.make(b=9.5), limits=Limits.make(a_lat_max=5.0, a_r_max=2.0),
                       disturbance=DisturbanceSpec.make(amp=(0.0, 20.0, 20.0), omega=0.0,
                                                        phase=np.pi / 2))
-    cfg = SimConfig.from_duration(3.0, 0.01, save_stride=1, random_inputs=True)
+    tf = 3.0
+    if case == "settling":
+        # the paper's MT case (kinematic plant) settles into the 0.1·min(a, b) band at t ≈ 7.4 s
+        p, tf = scenarios.paper_scenario("MT"), 15.0
+    cfg = SimConfig.from_duration(tf, 0.01, save_stride=1, random_inputs=True)
     m, traj = run(p, cfg)
     assert traj["t"].shape == (cfg.n_steps + 1,)
     np.testing.assert_allclose(traj["t"], np.arange(cfg.n_steps + 1) * cfg.dt, atol=1e-12)
@@ -267,9 +274,10 @@ def test_streaming_metrics_equal_trajectory_metrics(x64, case):
     assert bool(m["violated"]) == (case == "violating") and not m["nonfinite"]
     if case == "violating":
         assert 0.5 < m["t_violation"] < 1.0 and m["eps_max"] > 9.5 and m["margin_min"] < 0
+    assert np.isfinite(m["t_settle"]) == (case == "settling"), m["t_settle"]
     # the trajectory-free run (save_stride None) and a stride that does not divide n_steps agree
     for stride in (None, 7):
-        cfg2 = SimConfig.from_duration(3.0, 0.01, save_stride=stride, random_inputs=True)
+        cfg2 = SimConfig.from_duration(tf, 0.01, save_stride=stride, random_inputs=True)
         assert_tree_close(run(p, cfg2)[0], m, 1e-12, 1e-12, f"stride={stride} ")
 
 
@@ -301,7 +309,8 @@ def test_zero_order_hold_guidance_period(x64):
 
 
 def _all_finite_but_t_violation(m):
-    return all(np.isfinite(m[k]) for k in metrics.METRIC_NAMES if k != "t_violation")
+    """Every metric finite except t_violation (NaN: no violation) and t_settle (inf: not settled)."""
+    return all(np.isfinite(m[k]) for k in metrics.METRIC_NAMES if k not in ("t_violation", "t_settle"))
 
 
 def test_unstable_step_does_not_converge_but_stays_finite():
@@ -329,8 +338,9 @@ def test_nan_state_is_flagged_not_counted_as_a_collision(what):
     for gps in (1, 5):
         m, _ = run(p.replace(guidance_period_steps=gps), SimConfig.from_duration(1.0, 0.01))
         # eps_ss is undefined (NaN, not 0): the state went non-finite before its window had a sample
-        finite = [k for k in metrics.METRIC_NAMES if k not in ("t_violation", "eps_ss")]
+        finite = [k for k in metrics.METRIC_NAMES if k not in ("t_violation", "eps_ss", "t_settle")]
         assert m["nonfinite"] and all(np.isfinite(m[k]) for k in finite) and np.isnan(m["eps_ss"])
+        assert m["t_settle"] == np.inf   # a non-finite state never settles
         assert not m["violated"] and np.isnan(m["t_violation"])
         eps0 = float(base.init.r0 - base.bounds.r_d)
         np.testing.assert_allclose([m["eps_min"], m["eps_max"], m["eps_final"]], eps0, rtol=1e-6)

@@ -39,11 +39,13 @@ computes:
   plotted, with the exact ``jaxguide rerun`` command.
 * **Gain recommendation**: Pareto set of grid cells over (violation upper
   bound ↓, worst margin ↑, median effort ↓, convergence time ↓).
-  *Convergence time* is not a streamed metric; it is computed here by
-  re-simulating ``conv_samples`` engagements per cell with their trajectory:
-  the first time after which |ε| stays below ``conv_tol`` · min(a, b) to the
-  end of the run (∞ if it never settles); a cell is rated by the 90th
-  percentile over its re-simulated engagements.  *Recommended*: the Pareto
+  *Convergence time*: the first time after which |ε| stays below
+  ``conv_tol`` · min(a, b) to the end of the run (∞ if it never settles); a
+  cell is rated by the 90th percentile over its engagements.  At the default
+  ``conv_tol`` (:data:`jaxguide.model.metrics.SETTLE_BAND`) it is the streamed
+  metric ``t_settle`` of every engagement; at another, or for a run written
+  before ``t_settle`` existed, ``conv_samples`` engagements per cell are
+  re-simulated with their trajectory.  *Recommended*: the Pareto
   cells without any observed failure (else those with the smallest upper
   bound), ranked by upper bound, convergence time, worst margin, effort.
   They are chosen on the same samples that rate them (optimistic);
@@ -87,7 +89,8 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
         confidence: level of all intervals.
         target_p: violation probability to certify with zero failures.
         conv_samples: engagements per cell re-simulated for the convergence
-            time (0 = leave convergence time out of the recommendation).
+            time when it is not streamed (0 = leave convergence time out of the
+            recommendation).
         conv_tol: settling band as a fraction of min(a, b).
         holdout_cells: how many of the ranked Pareto cells the hold-out re-runs.
         holdout_seed: seed of the hold-out (default: the run's seed + 1).

@@ -31,6 +31,7 @@ from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggr
                                      ranked_recommendation, recommend, status_counts,
                                      worst_engagements)
 from jaxguide.analysis.steady_state import ss_verdict, window_start
+from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.study.rundir import Run
 from jaxguide.study.table import params_from_table
 
@@ -174,9 +175,23 @@ class ReportSummary:
 # ====================================================================== convergence time
 
 def with_convergence(run: Run, df: pd.DataFrame, conv_samples: int, conv_tol: float,
-                     say) -> tuple[pd.DataFrame, str]:
-    """``df`` with a ``t_conv`` column for ``conv_samples`` re-simulated engagements per cell
-    (NaN elsewhere), and the definition the report prints."""
+                     rerun: bool, say) -> tuple[pd.DataFrame, str]:
+    """``df`` with a ``t_conv`` column (NaN where not computed), and the definition the report
+    prints.
+
+    At the streamed band (``conv_tol`` = :data:`jaxguide.model.metrics.SETTLE_BAND`) every
+    engagement's ``t_settle`` is the convergence time, at the step's resolution: nothing is
+    re-simulated.  Otherwise (another band, or a run directory written before ``t_settle``
+    existed) ``conv_samples`` engagements per cell are re-simulated with their trajectories.
+    """
+    definition = (f"the first time after which |ε| ≤ {conv_tol:g}·min(a, b) until the end of "
+                  "the run (∞ if it never settles, e.g. a non-finite run); a cell is rated by "
+                  "the 90th percentile over")
+    if conv_tol == SETTLE_BAND and "t_settle" in df:
+        return (df.assign(t_conv=pd.to_numeric(df["t_settle"], errors="coerce")),
+                f"for every engagement (the streamed metric t_settle), {definition} its engagements")
+    if not rerun:
+        return df, "not computed (needs re-simulation, and re-simulation is off)"
     say(f"report: convergence time from {conv_samples} re-simulated engagement(s) per cell")
     picks = (df.groupby("cell", group_keys=False).head(conv_samples)
              if "cell" in df else df.head(conv_samples))
@@ -188,10 +203,8 @@ def with_convergence(run: Run, df: pd.DataFrame, conv_samples: int, conv_tol: fl
         return df, note
     df = df.assign(t_conv=np.nan)
     df.loc[tconv.index, "t_conv"] = tconv
-    return df, (f"for {conv_samples} re-simulated engagement(s) per cell (its first "
-                f"samples), the first time after which |ε| ≤ {conv_tol:g}·min(a, b) until "
-                "the end of the run (∞ if it never settles, e.g. a non-finite run); a cell "
-                "is rated by the 90th percentile over its re-simulated engagements")
+    return df, (f"for {conv_samples} re-simulated engagement(s) per cell (its first samples), "
+                f"{definition} its re-simulated engagements")
 
 
 # ====================================================================== study, overall, figures
@@ -428,10 +441,11 @@ def compute_holdout(run: Run, recommended_cells: list, n: int, n_cells: int, see
     cells = recommended_cells[:n_cells]
     seed = seed if seed is not None else rs.run_seed(run) + 1
     say(f"report: hold-out, {n} fresh samples (seed {seed}) for cell(s) {cells}")
+    values = [run.df.loc[run.df["cell"] == cell, run.axes].iloc[0].to_dict() if run.axes else {}
+              for cell in cells]
     rows = []
-    for cell in cells:
-        vals = run.df.loc[run.df["cell"] == cell, run.axes].iloc[0].to_dict() if run.axes else {}
-        a = aggregate(rs.holdout_run(run, vals, n, seed), confidence, design)
+    for cell, vals, res in zip(cells, values, rs.holdout_runs(run, values, n, seed)):
+        a = aggregate(res, confidence, design)
         same = run_cells.loc[run_cells["cell"] == cell]
         rows.append(dict(cell=cell, **vals, n=a["n"], k=a["k"], n_nonfinite=a["n_nonfinite"],
                          method=a["method"], p_hat=a["p_hat"], ci_lo=a["ci_lo"], ci_hi=a["ci_hi"], upper=a["upper"],
@@ -460,8 +474,8 @@ def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
                     say: Callable[[str], None] = lambda *_: None) -> ReportSummary:
     """Every number of the report of ``run`` (arguments: :func:`jaxguide.analysis.report.build_report`)."""
     df, conv_note = run.df.copy(), "not computed"
-    if rerun and conv_samples > 0 and len(df):
-        df, conv_note = with_convergence(run, df, conv_samples, conv_tol, say)
+    if conv_samples > 0 and len(df):
+        df, conv_note = with_convergence(run, df, conv_samples, conv_tol, rerun, say)
     design = Design.of(run.study, run.meta)
     cells = attach_axes(cell_table(df, confidence=confidence, design=design), df, run.axes)
     overall, cert = overall_summary(df, cells, confidence, target_p, design)

@@ -96,7 +96,7 @@ def compare_metrics(stored: dict, rerun: dict, dtype) -> dict:
     """Per metric: bitwise equal?, abs diff, ULP diff; overall verdict."""
     per = {}
     verdict = "bitwise"
-    for name in METRIC_NAMES:
+    for name in (n for n in METRIC_NAMES if n in stored):   # a run written before a metric existed
         if name in BOOL_METRICS:
             a, b = bool(stored[name]), bool(rerun[name])
             per[name] = {"bitwise": a == b}
@@ -181,7 +181,7 @@ def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_st
     t0 = time.perf_counter()
     m, traj_df = trajectory.run_single(params, config, key=key, warn=False)
     wall = time.perf_counter() - t0
-    stored = {k: row[k] for k in METRIC_NAMES}
+    stored = {k: row[k] for k in METRIC_NAMES if k in row}
     comparison = compare_metrics(stored, m, np.float64 if x64_enabled() else np.float32)
     inputs = {c: _item(row[c])
               for c in ["id", "cell", "sample", *[c for c in df.columns if c.startswith("grid.")],

@@ -6,8 +6,8 @@
   so the metrics equal the sweep's;
 * :func:`convergence_time` (a trajectory's settling time) and
   :func:`convergence_times` (of re-simulated rows);
-* :func:`holdout_run`: the study pinned to one grid cell (:func:`pin_study`)
-  and run in memory with new samples and a new seed.
+* :func:`holdout_runs`: the study pinned to grid cells (:func:`pin_study`)
+  and run in memory, as one plan, with new samples and a new seed.
 """
 
 from __future__ import annotations
@@ -151,10 +151,24 @@ def pin_study(raw: dict, axis_values: dict, samples: int, seed: int) -> dict:
     return s
 
 
-def holdout_run(run: Run, axis_values: dict, n: int, seed: int) -> pd.DataFrame:
-    """Fresh samples of one grid cell (the study pinned to it), run in memory.
+def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.DataFrame]:
+    """Fresh samples of several grid cells (the study pinned to each), run in memory as one plan.
 
-    With the study's own chunk, so the program is the sweep's: loaded from the
-    CLI's persistent compilation cache instead of compiled again.
+    ``cells``: one ``axis_values`` dict (:func:`pin_study`) per cell.  The
+    pinned tables are stacked into one plan (engagement ids renumbered
+    0..len(cells)·n − 1, so each cell gets its own random inputs) and run in
+    the study's own chunk: the sweep's program, loaded from the CLI's
+    persistent compilation cache, with padding only in the last chunk.
+
+    Returns:
+        One results table per cell, in the order of ``cells``.
     """
-    return run_plan(expand(load_study(pin_study(run.study, axis_values, n, seed))), out=None)
+    if not cells:
+        return []
+    plans = [expand(load_study(pin_study(run.study, vals, n, seed))) for vals in cells]
+    if any(p.config != plans[0].config for p in plans):
+        raise ValueError("hold-out: the pinned cells need different simulator settings")
+    table = pd.concat([p.table for p in plans], ignore_index=True)
+    table["id"] = np.arange(len(table), dtype=np.int64)
+    results = run_plan(dataclasses.replace(plans[0], table=table), out=None)
+    return [results.iloc[i * n:(i + 1) * n] for i in range(len(cells))]

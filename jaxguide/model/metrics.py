@@ -8,7 +8,10 @@ of the run; NaN when that window holds no finite sample: undefined, not 0), viol
 time, NaN if none), margin_min (min over time of min(b − ε, ε + a)), r_min,
 v_err_final (V_P − V_d at the end), a_r_peak, a_gamma_peak, a_chi_peak
 (peak |command| flown), effort (∫ J dt of the allocation cost), nonfinite
-(the state became NaN/Inf; accumulators then freeze at their last finite value).
+(the state became NaN/Inf; accumulators then freeze at their last finite value),
+t_settle (settling time: the first sample time after which |ε| ≤ SETTLE_BAND · min(a, b)
+for the rest of the run; inf if ε is outside that band at the end or the state became
+non-finite, 0 if it never left the band).
 """
 
 from __future__ import annotations
@@ -23,7 +26,11 @@ from jaxguide.model.params import Bounds
 
 METRIC_NAMES = ("eps_min", "eps_max", "eps_final", "eps_ss", "violated", "t_violation",
                 "margin_min", "r_min", "v_err_final", "a_r_peak", "a_gamma_peak",
-                "a_chi_peak", "effort", "nonfinite")
+                "a_chi_peak", "effort", "nonfinite", "t_settle")
+
+#: Settling band of ``t_settle`` as a fraction of min(a, b): the report's default
+#: convergence tolerance, streamed so that the report needs no re-simulation for it.
+SETTLE_BAND = 0.1
 
 
 class Accumulator(NamedTuple):
@@ -42,6 +49,7 @@ class Accumulator(NamedTuple):
     nonfinite: jnp.ndarray
     eps_last: jnp.ndarray
     v_err_last: jnp.ndarray
+    t_settle: jnp.ndarray
 
 
 def init(r, bounds: Bounds, v_err) -> Accumulator:
@@ -49,9 +57,15 @@ def init(r, bounds: Bounds, v_err) -> Accumulator:
     eps = r - bounds.r_d
     zero = jnp.zeros_like(eps)
     out = _outside(eps, bounds)
+    settled = _in_settle_band(eps, bounds)
     return Accumulator(eps, eps, jnp.minimum(bounds.b - eps, eps + bounds.a), r, out,
                        jnp.where(out, zero, jnp.nan), zero, jnp.zeros(jnp.shape(eps), jnp.int32),
-                       zero, zero, zero, zero, ~jnp.isfinite(eps), eps, v_err)
+                       zero, zero, zero, zero, ~jnp.isfinite(eps), eps, v_err,
+                       jnp.where(settled, zero, jnp.inf))
+
+
+def _in_settle_band(eps, bounds: Bounds):
+    return jnp.abs(eps) <= SETTLE_BAND * jnp.minimum(bounds.a, bounds.b)
 
 
 def _outside(eps, bounds: Bounds):
@@ -92,6 +106,10 @@ def update(acc: Accumulator, t, r, v_err, cmd: Command, bounds: Bounds, dt,
         nonfinite=acc.nonfinite | (active & ~finite),
         eps_last=upd(acc.eps_last, eps),
         v_err_last=upd(acc.v_err_last, v_err),
+        # outside the band: not settled (yet); first sample back inside: the candidate time;
+        # a non-finite state never settles
+        t_settle=jnp.where(active & ~finite, jnp.inf, upd(acc.t_settle, jnp.where(
+            _in_settle_band(eps, bounds), jnp.minimum(acc.t_settle, t), jnp.inf))),
     )
 
 
@@ -106,7 +124,7 @@ def finalize(acc: Accumulator) -> dict:
         violated=acc.violated, t_violation=acc.t_violation, margin_min=acc.margin_min,
         r_min=acc.r_min, v_err_final=acc.v_err_last, a_r_peak=acc.a_r_peak,
         a_gamma_peak=acc.a_gamma_peak, a_chi_peak=acc.a_chi_peak, effort=acc.effort,
-        nonfinite=acc.nonfinite,
+        nonfinite=acc.nonfinite, t_settle=acc.t_settle,
     )
 
 

@@ -58,6 +58,11 @@ def _scalar(x) -> float:
     return float(np.asarray(x).reshape(()))
 
 
+#: The relative state of every sample of a trajectory, compiled once per trajectory length
+#: (dispatched op by op it cost 0.3 s per engagement, most of a report's re-simulation time).
+_relative_states = jax.jit(jax.vmap(frames.relative_state))
+
+
 def to_frame(traj: dict, params: EngagementParams, config: SimConfig | None = None) -> pd.DataFrame:
     """The trajectory of one engagement as a table (columns :data:`COLUMNS`).
 
@@ -75,7 +80,7 @@ def to_frame(traj: dict, params: EngagementParams, config: SimConfig | None = No
                          f"{arr['t'].shape}; index the batch first")
     r_d = _scalar(params.bounds.r_d)
     V_d = _scalar(params.bounds.V_d)
-    rel = jax.vmap(frames.relative_state)(*(jnp.asarray(arr[k]) for k in ("p_P", "v_P", "p_T", "v_T")))
+    rel = _relative_states(*(jnp.asarray(arr[k]) for k in ("p_P", "v_P", "p_T", "v_T")))
     rel = {k: np.asarray(v) for k, v in rel._asdict().items()}
     p_P, p_T = arr["p_P"], arr["p_T"]
     data = {
