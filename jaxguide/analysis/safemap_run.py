@@ -17,15 +17,22 @@ Every engagement is a row of a normal run directory (:class:`jaxguide.study.rund
   and the results, so a resumed map replays them, reading each chunk whose file is
   complete (its ids checked) and computing the others: after a kill it ends with the
   same files as an uninterrupted run.
-* **Dask.** A round is a list of independent chunk computations, the unit the Dask
-  runner distributes; :mod:`jaxguide.study.dask_runner` rebuilds a chunk's rows from the
-  study file, which does not describe the map's rows, so a map runs locally for now.
+* **Dask** (``scheduler=``, ``jaxguide map --scheduler tcp://HOST:PORT``).  A round's
+  missing chunks go to the cluster through :class:`jaxguide.study.dask_runner.DaskChunks`,
+  each task carrying the round's recipe :class:`RoundRows` (the study's TOML dict, the
+  settings, the round's ``(depth, i, j, look)`` blocks and its first id: a few kB); the
+  worker rebuilds the round's table with the client's code (:class:`_Rows`, checked
+  against the client's digest of it) and runs the chunk with the same chunk code.  The
+  client writes the chunk files and decides the next round as in a local run, so the
+  files are the local map's bit for bit and a killed cluster map resumes like a local one
+  (``tests/test_map_dask.py``); every worker compiles once for all levels.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -38,6 +45,7 @@ from jaxguide.analysis import safemap_plot
 from jaxguide.model.metrics import failed
 from jaxguide.sim import validation
 from jaxguide.sim.validation import InputError
+from jaxguide.study import dask_runner
 from jaxguide.study.chunks import ChunkRunner, compute_chunk
 from jaxguide.study.rundir import (RunDir, atomic_parquet, atomic_write_bytes, write_json,
                                    x64_enabled)
@@ -99,17 +107,18 @@ class _Rows:
         self.draws = dataclasses.replace(study, samples=spec.per_look, sampler="random")
         self.axes = [next(ax for ax in study.axes if ax.source.name == a.name) for a in spec.axes]
 
-    def block(self, c: sm.Cell, look: int) -> pd.DataFrame:
+    def block(self, depth: int, i: int, j: int, look: int) -> pd.DataFrame:
         spec, m = self.spec, self.spec.per_look
-        front = {"id": np.zeros(m, np.int64), "cell": np.full(m, c.uid, np.int64),
+        uid = sm.cell_uid(spec, depth, i, j)
+        front = {"id": np.zeros(m, np.int64), "cell": np.full(m, uid, np.int64),
                  "sample": np.arange(look * m, (look + 1) * m, dtype=np.int64)}
         cols = {k: np.full(m, v, dtype=np.float64) for k, v in self.base.items()}
-        for ax, x in zip(self.axes, sm.cell_centre(spec, c.depth, c.i, c.j)):
+        for ax, x in zip(self.axes, sm.cell_centre(spec, depth, i, j)):
             front[f"grid.{ax.source.name}"] = np.full(m, x)
             for col in ax.source.columns:
                 cols[col] = np.full(m, x)
         if self.study.dispersions:
-            u = unit_samples(self.draws, sm.block_key(spec, c.uid, look),
+            u = unit_samples(self.draws, sm.block_key(spec, uid, look),
                              len(self.study.dispersions))
             for j, dsp in enumerate(self.study.dispersions):
                 for col in dsp.source.columns:
@@ -117,27 +126,68 @@ class _Rows:
         steps = period_steps_column(cols["guidance_dt"], self.study.dt)
         return pd.DataFrame({**front, **cols, "guidance_period_steps": steps})
 
-    def round_table(self, wanted: list[sm.Cell], first_id: int) -> pd.DataFrame:
-        """All rows of one round, ids from ``first_id``: one look per wanted cell (dense: all
-        its looks at once)."""
-        blocks = [self.block(c, look) for c in wanted
-                  for look in (range(self.spec.looks) if self.spec.dense else [c.looks])]
-        table = pd.concat(blocks, ignore_index=True)
+    def blocks(self, wanted: list[sm.Cell]) -> tuple[tuple[int, int, int, int], ...]:
+        """A round's ``(depth, i, j, look)`` blocks: one look per wanted cell (dense: all its
+        looks at once)."""
+        return tuple((c.depth, c.i, c.j, look) for c in wanted
+                     for look in (range(self.spec.looks) if self.spec.dense else [c.looks]))
+
+    def round_table(self, blocks, first_id: int) -> pd.DataFrame:
+        """All rows of a round's ``blocks``, ids from ``first_id``."""
+        table = pd.concat([self.block(*b) for b in blocks], ignore_index=True)
         table["id"] = np.arange(first_id, first_id + len(table), dtype=np.int64)
         return table
+
+
+def table_digest(table: pd.DataFrame) -> str:
+    """A checksum of a round's table (values, columns and order), to check a worker's copy."""
+    h = hashlib.sha256(",".join(table.columns).encode())
+    h.update(pd.util.hash_pandas_object(table, index=True).to_numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclasses.dataclass(frozen=True)
+class RoundRows:
+    """A map round's rows recipe for the Dask workers (:mod:`jaxguide.study.dask_runner`):
+    everything :class:`_Rows` needs to rebuild the round's table, and its digest."""
+
+    raw: dict = dataclasses.field(compare=False, repr=False)
+    fingerprint: str = ""
+    spec: str = ""                  # json of MapSpec.canonical()
+    random_inputs: bool = False     # the map's one SimConfig (fixed by its first round)
+    blocks: tuple = ()
+    first_id: int = 0
+    digest: str = ""
+
+    def plan(self) -> Plan:
+        study = dask_runner.worker_study(self.raw, self.fingerprint)
+        table = _Rows(study, spec_from_json(json.loads(self.spec))).round_table(
+            self.blocks, self.first_id)
+        if table_digest(table) != self.digest:
+            raise RuntimeError(f"jaxguide worker: the map round (ids from {self.first_id}) "
+                               "rebuilt on this worker differs from the client's "
+                               "(different jaxguide versions?)")
+        return Plan(study, table, study.config(self.random_inputs))
 
 
 # --------------------------------------------------------------------------- chunks
 
 
 class _Chunks:
-    """Rounds of rows → chunk files, numbered in order; complete files are read back."""
+    """Rounds of rows → chunk files, numbered in order; complete files are read back.
+    ``scheduler``: None (computed here) or a Dask scheduler address / ``distributed.Client``
+    (connected at the first chunk to compute, so a finished map resumes without one)."""
 
-    def __init__(self, rd: RunDir, study: Study, chunk: int, devices):
-        self.rd, self.study, self.chunk, self.devices = rd, study, chunk, devices
+    def __init__(self, rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, devices,
+                 scheduler=None):
+        self.rd, self.study, self.spec, self.chunk = rd, study, spec, chunk
+        self.devices, self.scheduler = devices, scheduler
         self.next, self.runner, self.config = 0, None, None
         self.rows = self.computed = 0
         self.frames: list[pd.DataFrame] = []
+        self.client, self._own, self.address = None, False, str(scheduler)
+        self.tasks = self.worker_compiles = 0
+        self.workers: dict = {}
 
     def _stored(self, j: int, ids: np.ndarray):
         """Chunk ``j`` from its file if that holds exactly ``ids`` (else None: recompute)."""
@@ -149,25 +199,56 @@ class _Chunks:
             return None
         return df if "id" in df and np.array_equal(df["id"].to_numpy(), ids) else None
 
-    def run(self, table: pd.DataFrame) -> pd.DataFrame:
+    def run(self, table: pd.DataFrame, blocks) -> pd.DataFrame:
+        """The results of a round's ``table`` (its rows ``blocks``), chunk by chunk."""
         if self.runner is None:   # the first round fixes the one SimConfig of the map
             self.config = self.study.config(needs_random_inputs(table))
             self.runner = ChunkRunner(self.config, self.study.seed, self.devices)
         validation.validate(params_from_table(table), self.config, warn=self.next == 0)
         plan = Plan(self.study, table, self.config)
-        out = []
-        for jl in range(-(-len(table) // self.chunk)):
-            ids = table["id"].to_numpy()[jl * self.chunk:(jl + 1) * self.chunk]
-            df = self._stored(self.next, ids)
-            if df is None:
-                df = compute_chunk(plan, self.runner, self.chunk, jl)
-                self.rd.write_chunk(self.next, df)
-                self.computed += len(df)
-            out.append(df)
-            self.next += 1
+        n, ids = -(-len(table) // self.chunk), table["id"].to_numpy()
+        out = {jl: self._stored(self.next + jl, ids[jl * self.chunk:(jl + 1) * self.chunk])
+               for jl in range(n)}
+        todo = [jl for jl, df in out.items() if df is None]
+        for jl, df in self._compute(plan, blocks, todo):
+            self.rd.write_chunk(self.next + jl, df)
+            self.computed += len(df)
+            out[jl] = df
+        frames = [out[jl] for jl in range(n)]
+        self.next += n
         self.rows += len(table)
-        self.frames.extend(out)
-        return pd.concat(out, ignore_index=True)
+        self.frames.extend(frames)
+        return pd.concat(frames, ignore_index=True)
+
+    def _compute(self, plan: Plan, blocks, todo: list[int]):
+        """``(jl, chunk frame)`` of the round's chunks ``todo``: here, or on the cluster."""
+        if self.scheduler is None or not todo:
+            yield from ((jl, compute_chunk(plan, self.runner, self.chunk, jl)) for jl in todo)
+            return
+        if self.client is None:
+            self.client, self._own = dask_runner.connect(self.scheduler)
+            self.address = self.client.scheduler.address
+        st = self.study
+        rows = RoundRows(st.raw, st.fingerprint(), json.dumps(self.spec.canonical()),
+                         bool(self.config.random_inputs), tuple(blocks),
+                         int(plan.table["id"].iloc[0]), table_digest(plan.table))
+        dc = dask_runner.DaskChunks(self.client, plan, self.chunk, todo, rows=rows)
+        yield from dc
+        self.tasks += len(todo)
+        self.worker_compiles += dc.compiles
+        self.workers.update(dc.workers)
+
+    def executor(self) -> dict:
+        """For map.json / meta.json: where the chunks were computed."""
+        if self.scheduler is None:
+            return {"kind": "local"}
+        return {"kind": "dask", "scheduler": self.address, "tasks": self.tasks,
+                "compiles": self.worker_compiles,
+                "workers": sorted(self.workers.values(), key=lambda w: str(w["worker"]))}
+
+    def close(self) -> None:
+        if self._own:
+            self.client.close()
 
 
 # --------------------------------------------------------------------------- the directory
@@ -209,11 +290,13 @@ def _meta(study: Study, spec: sm.MapSpec, chunk: int, status: str) -> dict:
 
 
 def run_map(study: Study, spec: sm.MapSpec, out, chunk: int | None = None, resume: bool = False,
-            devices=None, progress=None) -> dict:
+            devices=None, progress=None, scheduler=None) -> dict:
     """Build the map into run directory ``out``; returns ``map.json``'s content.
 
     ``chunk``: engagements per compiled chunk (default ``4·per_look``; every chunk is
     padded to it).  ``progress(round, engagements so far)`` is called after each round.
+    ``scheduler``: a Dask scheduler address (``tcp://HOST:PORT``) or ``distributed.Client``:
+    each round's chunks are computed on its workers (same files as a local map).
     """
     t0 = time.perf_counter()
     chunk = int(chunk or 4 * spec.per_look)
@@ -223,19 +306,23 @@ def run_map(study: Study, spec: sm.MapSpec, out, chunk: int | None = None, resum
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     created = stored.get("created") or now
     rd.write_meta({**_meta(study, spec, chunk, "running"), "created": created})
-    rows, chunks = _Rows(study, spec), _Chunks(rd, study, chunk, devices)
+    rows, chunks = _Rows(study, spec), _Chunks(rd, study, spec, chunk, devices, scheduler)
 
     def look(wanted):
-        res = chunks.run(rows.round_table(wanted, chunks.rows))
+        blocks = rows.blocks(wanted)
+        res = chunks.run(rows.round_table(blocks, chunks.rows), blocks)
         k = pd.Series(failed(res), index=res.index).groupby(res["cell"].to_numpy()).sum()
         n = res.groupby("cell").size()
         return {int(u): (int(k[u]), int(n[u])) for u in n.index}
 
-    cells, info = sm.refine(spec, look, progress)
+    try:
+        cells, info = sm.refine(spec, look, progress)
+    finally:
+        chunks.close()
     return _finish(rd, study, spec, chunk, cells, chunks, dict(
         **info, created=created, computed=chunks.computed,
-        compiles=chunks.runner.compiles if chunks.runner else 0,
-        wall_time_s=round(time.perf_counter() - t0, 3)))
+        compiles=(chunks.runner.compiles if chunks.runner else 0) + chunks.worker_compiles,
+        executor=chunks.executor(), wall_time_s=round(time.perf_counter() - t0, 3)))
 
 
 def _finish(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, cells, chunks: _Chunks,

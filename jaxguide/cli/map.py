@@ -2,7 +2,7 @@
 
 map STUDY.toml --axes K1,K2 --target-p P --out DIR [--budget N] [--confidence C]
     [--coarse N] [--depth N] [--per-look N] [--looks N] [--chunk N] [--resume] [--dense]
-    [--compare DENSE_DIR] [--devices N]
+    [--compare DENSE_DIR] [--devices N] [--scheduler tcp://HOST:PORT]
     Starting from a coarse grid over the two axes (log or linear as the study's axes),
     give every cell i.i.d. engagements in looks and a verdict against P (safe: p < P,
     unsafe: p >= P, undecided; Clopper-Pearson, Bonferroni over a cell's looks, so each
@@ -11,6 +11,8 @@ map STUDY.toml --axes K1,K2 --target-p P --out DIR [--budget N] [--confidence C]
     run directory (results.parquet etc., resumable) with cells.parquet, map.json and
     map.png.  --dense runs the baseline: every cell of the final resolution with looks x
     per-look engagements; --compare DENSE_DIR prints how many cells' verdicts differ.
+    --scheduler computes each round's chunks on a Dask distributed cluster (the same
+    files as a local map).
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def cmd_map(args) -> int:
                                 looks=args.looks, budget=args.budget, dense=args.dense)
     say = lambda r, n: print(f"map: round {r}, {n} engagements", file=sys.stderr)  # noqa: E731
     info = safemap_run.run_map(study, spec, args.out, chunk=args.chunk, resume=args.resume,
-                               devices=args.devices, progress=say)
+                               devices=args.devices, progress=say, scheduler=args.scheduler)
     v = info["verdicts"]
     print(f"map: {info['cells']} cells (safe {v['safe']}, unsafe {v['unsafe']}, undecided "
           f"{v['undecided']}), {info['engagements']} engagements in {info['rounds']} rounds, "
@@ -95,4 +97,7 @@ def register(subparsers) -> None:
                    help="after the map, compare its verdicts with a --dense run's")
     p.add_argument("--devices", type=int, default=None,
                    help="devices to split chunks over (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run each round's chunks on this Dask distributed scheduler's workers "
+                        "(pip install 'jaxguide[dask]')")
     p.set_defaults(func=cmd_map)
