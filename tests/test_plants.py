@@ -177,7 +177,7 @@ def test_noise_bounded_and_reproducible():
 
 
 def test_sitl_cases_stay_in_safe_set():
-    """P-SITL-like: quadrotor, 20 Hz ZOH guidance, phi = 0.5, a_lat_max = g tan(45 deg)."""
+    """P-SITL-like: quadrotor, 20 Hz ZOH guidance, phi = SITL_PHI, a_lat_max = g tan(45 deg)."""
     cfg = SimConfig.from_duration(scenarios.PAPER_TF, 0.01, plant="quadrotor")
     plist = [sitl_scenario(n) for n in scenarios.SCENARIOS]
     P = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *plist)
@@ -196,7 +196,7 @@ def test_cli_simulate_quadrotor_defaults(tmp_path):
                      "--out", str(tmp_path)]) == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["plant"] == "quadrotor" and m["guidance_period_steps"] == 5
-    assert m["phi"] == 0.5 and abs(m["amax"] - 9.8) < 1e-9
+    assert m["phi"] == 1.0 and abs(m["amax"] - 9.8) < 1e-9  # SITL_PHI > K2 h / 2 = 0.75
 
 
 @pytest.mark.parametrize("name,plant", [("autopilot_lag", "lagged"), ("quadrotor_wind", "quadrotor")])

@@ -213,7 +213,7 @@ def summary_markdown(rows: list[dict], config: SimConfig, sitl_rows: bool) -> st
         "eps_ss = mean |eps| over the last 20 % of the run; — = undefined (NaN); "
         "wall_s includes compilation for the first run of each law.",
         *(["quadrotor rows (--sitl): P-SITL-like, jaxguide.sim.hifi quadrotor plant, guidance "
-           "at 20 Hz (ZOH), phi = 0.5 m/s, a_lat_max = g tan(45 deg) = 9.8 m/s^2."]
+           f"at 20 Hz (ZOH), phi = {sitl.SITL_PHI:g} m/s, a_lat_max = g tan(45 deg) = 9.8 m/s^2."]
           if sitl_rows else []),
         "",
     ]

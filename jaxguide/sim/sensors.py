@@ -24,11 +24,19 @@ Sensors (all plants)
     true relative position and velocity.
 
 Default gains (``PlantSpec.make``): noise off (set per study, e.g. 0.1 m /
-0.5° for UWB / vision), α = 0.5, β = 0.2 (β ≈ α²/(2−α), the Benedict–Bordner relation;
-Kalata's tracking index gives the steady-state Kalman gains, not this one).  The filter is
-an unbiased tracker of constant relative velocity only: on an orbit the relative velocity
-turns, and the estimate lags it by the filter's memory (a bias on ṙ̂ and r̂ that the law
-sees as a range-rate error; not modelled away).
+0.5° for UWB / vision), α = 0.5, β = 0.2, close to the Benedict–Bordner relation
+β = α²/(2 − α) (= 0.167 at α = 0.5; Benedict & Bordner 1962).  (Kalata's 1984 tracking index
+Λ gives a different relation, the steady-state Kalman gains of a white-acceleration model;
+it is not used here.)
+
+Lag on an orbit.  The filter is unbiased only for constant relative velocity.  On a circular
+orbit the relative position accelerates by V²/r toward the target, and an α-β filter under a
+constant acceleration A settles with the biases
+    v̂ − v = −(2α − β)/(2β) · A T,   x̂ − x = −(1 − α)/β · A T²
+so the law sees the range opening at ṙ̂ − ṙ = (2α − β)/(2β) · (V²/r) T and r̂ − r =
+(1 − α)/β · (V²/r) T²: at the defaults and 20 Hz, 0.31 m/s and 0.02 m on the ST/CVT orbit
+(V = 5 m/s, r = 8 m), 0.53 m/s and 0.03 m on MT's (8 m/s, 12 m) — a range-rate error of the
+order of the boundary layer φ, not modelled away (``tests/test_sitl.py`` checks the ṙ̂ bias).
 """
 
 from __future__ import annotations

@@ -14,7 +14,11 @@ from jaxguide.model.params import EngagementParams, Gains, Limits, PlantSpec
 from jaxguide.model.scenarios import paper_scenario
 
 SITL_GUIDANCE_DT = 0.05     # the paper's 20 Hz guidance loop
-SITL_PHI = 0.5              # boundary layer, m/s (the exact sign chatters at 20 Hz)
+# Boundary layer, m/s: the sampled z-loop z+ = (1 - K2 h / phi) z + h Delta is stable only for
+# phi > K2 h / 2 = 0.75 m/s (K2 = 30, h = 0.05 s).  At 0.5 the P-SITL cases ride a
+# full-authority limit cycle; 1.0 is the smallest tried value clear of the rule with no late
+# sample at the lateral limit on ST, CVT and MT (python -m benchmarks.guidance_rate --only phi).
+SITL_PHI = 1.0
 
 
 def sitl_a_lat_max(spec: PlantSpec | None = None) -> float:
@@ -27,7 +31,7 @@ def sitl_scenario(name: str, dt: float = 0.01, spec: PlantSpec | None = None,
                   guidance_dt: float = SITL_GUIDANCE_DT, phi: float = SITL_PHI,
                   a_lat_max: float | None = None) -> EngagementParams:
     """A paper scenario as the P-SITL-like case: quadrotor plant (``SimConfig(plant="quadrotor")``),
-    guidance at 20 Hz with zero-order hold, boundary layer φ = 0.5 m/s and the lateral
+    guidance at 20 Hz with zero-order hold, boundary layer φ = :data:`SITL_PHI` and the lateral
     command limited to the airframe's tilt-limited authority."""
     spec = spec or PlantSpec.make()
     amax = sitl_a_lat_max(spec) if a_lat_max is None else a_lat_max
