@@ -106,14 +106,17 @@ def test_profile_gradient_matches_fd(x64):
 
 
 def test_gain_sensitivities_match_fd(x64):
+    """Reverse mode and forward mode (one vmapped jvp that also evaluates the differences)
+    give the same pathwise derivatives, and both match central differences."""
     p, c = _setup(phi=1.0)
     p = W.with_profile(p, jnp.full((K, 3), 0.5))
-    df = T.gain_sensitivities(p, c)
-    assert set(df["param"]) == set(T.GAIN_NAMES)
-    assert np.all(np.isfinite(df["grad"]))
-    smooth = df[df["metric"].isin(["soft_margin", "margin_min", "eps_ss"])]
-    bad = smooth[(smooth["abs_err"] > 1e-6) & (smooth["rel_err"] > 1e-3)]
-    assert bad.empty, bad
+    by_mode = {mode: T.gain_sensitivities(p, c, mode=mode) for mode in ("rev", "fwd")}
+    for df in by_mode.values():
+        assert set(df["param"]) == set(T.GAIN_NAMES)
+        assert np.all(np.isfinite(df["grad"]))
+        bad = df[(df["abs_err"] > 1e-6) & (df["rel_err"] > 1e-3)]
+        assert bad.empty, bad
+    np.testing.assert_allclose(by_mode["fwd"]["grad"], by_mode["rev"]["grad"], rtol=1e-9, atol=1e-12)
 
 
 def test_searches_and_rerun(x64, tmp_path):

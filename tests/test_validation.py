@@ -257,7 +257,9 @@ def test_guidance_period_overflow_is_refused(gdt):
 
 
 def test_memory_check_names_the_figures(monkeypatch):
-    monkeypatch.setattr(validation, "available_memory", lambda: 2**30)
+    from jaxguide.sim import errors  # the JAX-free home of check_memory
+
+    monkeypatch.setattr(errors, "available_memory", lambda: 2**30)
     validation.check_memory("--batch", 2**29, "a batch", "less")
     with pytest.raises(InputError, match=r"^--batch: a batch needs about 2 GiB, more than the "
                                          r"1 GiB of memory available; allowed: less$"):

@@ -68,8 +68,7 @@ def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = No
     df, dropped = finite_rows(df)
     if not len(df):
         _empty(ax1, "no engagements")
-        _empty(ax2, "no engagements")
-        return _finish(fig, path)
+        return _empty(ax2, "no engagements", path)
     lo, hi = _num(df["eps_min"]), _num(df["eps_max"])
     if normalized:
         lo, hi = lo / _num(df["a"]), hi / _num(df["b"])
@@ -110,8 +109,7 @@ def plot_margin_hist(df: pd.DataFrame, bins: int = 40, title: str | None = None,
     v = _num(df["margin_min"]) if len(df) else np.array([])
     fin = v[np.isfinite(v)]
     if not fin.size:
-        _empty(ax, "no finite margin_min")
-        return _finish(fig, path)
+        return _empty(ax, "no finite margin_min", path)
     lo, hi = float(fin.min()), float(fin.max())
     if hi - lo < 1e-9:
         lo, hi = lo - 0.5, hi + 0.5
@@ -148,8 +146,7 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
     df, dropped = finite_rows(df)
     present = [(c, lab) for c, lab in bound_cols if c in df]
     if not len(df) or "eps_ss" not in df or not present:
-        _empty(ax, "no eps_ss / bound columns")
-        return _finish(fig, path)
+        return _empty(ax, "no eps_ss / bound columns", path)
     y = _num(df["eps_ss"])
     if floor is None:
         pos = [y[y > 0]] + [_num(df[c])[_num(df[c]) > 0] for c, _ in present]
@@ -202,8 +199,7 @@ def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None
     fig = Figure(figsize=(9.0, 5.0), layout="constrained")
     ax = fig.subplots()
     if not runs:
-        _empty(ax, "no engagements")
-        return _finish(fig, path)
+        return _empty(ax, "no engagements", path)
     cmap = mpl.colormaps["tab10"]
     lo_all, hi_all = [], []
     for i, (lab, tr) in enumerate(runs):

@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 from markupsafe import Markup, escape
 
-FIGURE_FORMATS = ("png", "svg", "pdf")
-DEFAULT_DPI = 150       # PNG resolution (the issue asks for at least 150 dpi)
+from jaxguide.analysis.plots import DPI as DEFAULT_DPI, save_figures
+
 _MIME = {"png": "image/png", "svg": "image/svg+xml"}
 _LOADER = jinja2.PackageLoader("jaxguide.analysis", "templates")
 _ENV = jinja2.Environment(loader=_LOADER, autoescape=True, trim_blocks=True, lstrip_blocks=True)
@@ -101,12 +101,14 @@ class Doc:
         """``report.md`` (figures in ``fig_dir`` as ``fmt``) and ``report.html`` (embedded:
         PNG or SVG; a PDF figure is embedded as a PNG of the same figure)."""
         fig_dir.mkdir(parents=True, exist_ok=True)
-        files, embed = {}, {}
+        files, embed, jobs = {}, {}, []
         for kind, obj in self.blocks:
             if kind == "fig":
-                files[obj.name] = _save(obj.fig, fig_dir / f"{obj.name}.{fmt}", dpi)
+                files[obj.name] = fig_dir / f"{obj.name}.{fmt}"
                 embed[obj.name] = (files[obj.name] if fmt in _MIME else
-                                   _save(obj.fig, fig_dir / f"{obj.name}.png", dpi))
+                                   fig_dir / f"{obj.name}.png")
+                jobs += [(obj.fig, path) for path in dict.fromkeys((files[obj.name], embed[obj.name]))]
+        save_figures(jobs, dpi)
         rel = fig_dir.relative_to(out)
         md_path, html_path = out / "report.md", out / "report.html"
         md_path.write_text(self.to_markdown({k: rel / v.name for k, v in files.items()}),
@@ -175,11 +177,6 @@ class Doc:
                    warnings=[inline_md(w) for w in self.warnings])
         return _ENV.get_template("report.html.j2").render(
             intro=intro, sections=sections, **ctx)
-
-
-def _save(fig, path: Path, dpi: int) -> Path:
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
-    return path
 
 
 def _anchor(text: str, taken: set) -> str:

@@ -26,7 +26,12 @@ empty or one-row table still gives a (sparse) figure.
 from __future__ import annotations
 
 import functools
+import multiprocessing
+import os
+import pickle
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 import matplotlib as mpl
 import numpy as np
@@ -65,9 +70,68 @@ def _col(df, name) -> np.ndarray:
     return np.where(np.isfinite(v), v, np.nan)
 
 
-def _finish(fig: Figure, path, tight: bool = False) -> Figure:
+def save_figure(fig: Figure, path, dpi: int = DPI, tight: bool | None = None):
+    """The one way a figure is written (simulate, rerun, report, sensitivity, map): the format
+    from path's suffix (png at ``dpi``, at least 150; svg; pdf).  ``tight`` crops the margins
+    to the drawn artists, at the cost of a second full draw; by default only a figure without
+    a layout engine is cropped (a constrained layout already fills its figure)."""
+    if tight is None:
+        tight = fig.get_layout_engine() is None
+    fig.savefig(path, dpi=dpi, bbox_inches="tight" if tight else None)
+    return path
+
+
+#: Fewest figures worth a helper process (starting one costs about 0.5 s; a figure 0.2 s).
+MIN_FIGURES_PER_HELPER = 6
+
+
+def save_figures(jobs: Sequence[tuple[Figure, object]], dpi: int = DPI,
+                 helpers: int | None = None) -> None:
+    """Write many figures (``(figure, path)`` pairs, :func:`save_figure` each), sharing the work
+    with helper processes on a machine with more than one core.
+
+    Drawing dominates a report's figures (27 of about 0.2 s each for the main job) and holds
+    the GIL, so threads would not help: each figure is pickled and queued for ``helpers``
+    fresh (spawned, not forked: the caller may run JAX threads) processes, default one per
+    core beyond the first, while this process draws them from the front of the list, taking
+    every one no helper has started yet.  The files are the same bytes either way.
+    """
+    jobs = list(jobs)
+    n_help = (max(0, (os.cpu_count() or 1) - 1) if helpers is None else int(helpers))
+    n_help = min(n_help, len(jobs) // MIN_FIGURES_PER_HELPER)
+    if n_help < 1:
+        for fig, path in jobs:
+            save_figure(fig, path, dpi)
+        return
+    try:
+        _save_shared(jobs, dpi, n_help)
+    except BrokenProcessPool:   # a helper could not start (e.g. a script read from stdin) or died
+        for fig, path in jobs:
+            save_figure(fig, path, dpi)
+
+
+def _save_shared(jobs: list, dpi: int, n_help: int) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(n_help, mp_context=ctx) as pool:
+        # the helpers start from the back of the list, this process from the front
+        futures = {i: pool.submit(_save_pickled, pickle.dumps(fig), path, dpi)
+                   for i, (fig, path) in reversed(list(enumerate(jobs)))}
+        for i, (fig, path) in enumerate(jobs):
+            if futures[i].cancel():     # not started by a helper: draw it here
+                save_figure(fig, path, dpi)
+        for fut in futures.values():
+            if not fut.cancelled():
+                fut.result()
+
+
+def _save_pickled(blob: bytes, path, dpi: int) -> None:
+    """:func:`save_figures`' task in a helper process."""
+    save_figure(pickle.loads(blob), path, dpi)
+
+
+def _finish(fig: Figure, path) -> Figure:
     if path is not None:
-        fig.savefig(path, dpi=DPI, bbox_inches="tight" if tight else None)   # format: path's suffix
+        save_figure(fig, path)
     return fig
 
 
@@ -145,7 +209,7 @@ def plot_trajectory_3d(df, title: str | None = None, path=None, ax=None,
     ax.set_zlabel("z (m)", labelpad=8)
     ax.set_title(_title("pursuer and target trajectories", title))
     ax.legend(loc="upper left", ncols=2, fontsize=9)
-    return _finish(fig, path, tight=True)
+    return _finish(fig, path)
 
 
 @_styled

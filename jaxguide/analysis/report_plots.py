@@ -32,7 +32,7 @@ from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxguide.analysis.plots import DPI, _styled
+from jaxguide.analysis.plots import _styled, save_figure
 
 # -------------------------------------------------------------- labels and units
 
@@ -113,7 +113,7 @@ def fmt_value(v) -> str:
 
 def _finish(fig: Figure, path) -> Figure:
     if path is not None:
-        fig.savefig(path, dpi=DPI, bbox_inches="tight")
+        save_figure(fig, path)
     return fig
 
 
@@ -123,11 +123,18 @@ def _num(x) -> np.ndarray:
     return np.where(np.isfinite(v), v, np.nan)
 
 
-def _empty(ax, msg: str) -> None:
+def _empty(ax, msg: str, path=None) -> Figure:
+    """Write msg in an empty panel; returns its figure (saved if ``path``)."""
     ax.text(0.5, 0.5, msg, transform=ax.transAxes, ha="center", va="center", fontsize=11,
             color="0.3", bbox=dict(fc="0.95", ec="0.7"))
     ax.set_xticks([])
     ax.set_yticks([])
+    return _finish(ax.figure, path)
+
+
+def _yerr(yv, lo, hi) -> np.ndarray:
+    """Error bars (2, n) from interval limits: never negative, NaN as 0."""
+    return np.nan_to_num(np.vstack([np.clip(yv - _num(lo), 0, None), np.clip(_num(hi) - yv, 0, None)]))
 
 
 # -------------------------------------------------------------- grid views
@@ -257,11 +264,9 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
         axes = list(np.atleast_1d(fig.subplots(nrow, ncol)).ravel())
         for extra in axes[n:]:
             extra.set_visible(False)
-    vals = (np.asarray(cells[value], dtype=float) if len(cells) and value in cells
-            else np.array([]))
     if not len(cells) or value not in cells:
-        _empty(axes[0], f"no data for {value}")
-        return _finish(fig, path)
+        return _empty(axes[0], f"no data for {value}", path)
+    vals = np.asarray(cells[value], dtype=float)
     norm = _norm(vals, scale, vmin, vmax, center)
     im = None
     for a_, s in zip(axes, slices):
@@ -272,8 +277,7 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
     fin = vals[np.isfinite(vals)]
     under = bool(np.any(np.isneginf(vals)) or (fin.size and fin.min() < norm.vmin))
     over = bool(np.any(np.isposinf(vals)) or (fin.size and fin.max() > norm.vmax))
-    extend = {(False, False): "neither", (True, False): "min", (False, True): "max",
-              (True, True): "both"}[(under, over)]
+    extend = ("neither", "min", "max", "both")[under + 2 * over]
     cb = fig.colorbar(im, ax=axes[: len(slices)], shrink=0.9, extend=extend)
     cb.set_label(label)
     if title:
@@ -300,17 +304,14 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
     else:
         fig = ax.figure
     if not len(cells) or value not in cells:
-        _empty(ax, f"no data for {value}")
-        return _finish(fig, path)
+        return _empty(ax, f"no data for {value}", path)
     groups = [(None, cells)] if by is None else list(cells.groupby(by, sort=True))
     for key, sub in groups:
         sub = sub.sort_values(x)
         xv, yv = _num(sub[x]), _num(sub[value])
         lab = label if key is None else f"{axis_label(by)} = {fmt_value(key)}"
         if lo is not None and hi is not None:
-            lo_v, hi_v = _num(sub[lo]), _num(sub[hi])
-            yerr = np.vstack([np.clip(yv - lo_v, 0, None), np.clip(hi_v - yv, 0, None)])
-            ax.errorbar(xv, yv, yerr=np.nan_to_num(yerr), marker="o", capsize=3, lw=1.4,
+            ax.errorbar(xv, yv, yerr=_yerr(yv, sub[lo], sub[hi]), marker="o", capsize=3, lw=1.4,
                         label=lab + " (95 % CI)" if key is None else lab)
         else:
             ax.plot(xv, yv, marker="o", lw=1.4, label=lab)
@@ -340,20 +341,17 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
 
 @_styled
 def plot_cell_bars(cells: pd.DataFrame, value: str, *, label: str, lo: str | None = None,
-                   hi: str | None = None, title: str | None = None, path=None) -> Figure:
-    """A per-cell value as bars (a study without grid axes, or cells listed by id)."""
-    fig = Figure(figsize=(max(4.0, 0.5 * len(cells) + 2.5), 4.2), layout="constrained")
-    ax = fig.subplots()
+                   hi: str | None = None, title: str | None = None, bar_label: str | None = None,
+                   ax=None, path=None) -> Figure:
+    """A per-cell value as bars (a study without grid axes, or cells listed by id), with
+    ``lo``/``hi`` interval columns as error bars; ``bar_label`` labels the bars in a legend."""
+    if ax is None:
+        ax = Figure(figsize=(max(4.0, 0.5 * len(cells) + 2.5), 4.2), layout="constrained").subplots()
     if not len(cells) or value not in cells:
-        _empty(ax, f"no data for {value}")
-        return _finish(fig, path)
-    yv = _num(cells[value])
-    xs = np.arange(len(cells))
-    yerr = None
-    if lo is not None and hi is not None:
-        yerr = np.nan_to_num(np.vstack([np.clip(yv - _num(cells[lo]), 0, None),
-                                        np.clip(_num(cells[hi]) - yv, 0, None)]))
-    ax.bar(xs, np.nan_to_num(yv), yerr=yerr, capsize=4, color="tab:blue", alpha=0.8)
+        return _empty(ax, f"no data for {value}", path)
+    yv, xs = _num(cells[value]), np.arange(len(cells))
+    yerr = _yerr(yv, cells[lo], cells[hi]) if lo is not None and hi is not None else None
+    ax.bar(xs, np.nan_to_num(yv), yerr=yerr, capsize=4, color="tab:blue", alpha=0.8, label=bar_label)
     names = cells["cell"] if "cell" in cells else xs
     ax.set_xticks(xs, [str(c) for c in names])
     ax.set_xlabel("cell")
@@ -361,7 +359,7 @@ def plot_cell_bars(cells: pd.DataFrame, value: str, *, label: str, lo: str | Non
     ax.grid(alpha=0.3, axis="y")
     if title:
         ax.set_title(title)
-    return _finish(fig, path)
+    return _finish(ax.figure, path)
 
 
 def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, label: str,
@@ -375,14 +373,12 @@ def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, la
     axes = list(axes)
     if len(axes) == 0:
         return plot_cell_bars(cells, value, label=label, lo=lo, hi=hi, title=title, path=path)
-    refs = heatmap_kw.pop("refs", ())
+    refs, hline = heatmap_kw.pop("refs", ()), heatmap_kw.pop("hline", None)
+    hline_label = heatmap_kw.pop("hline_label", None)
     if len(axes) == 1:
-        hl = heatmap_kw.get("hline")
         return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title,
-                               path=path, hline=hl, hline_label=heatmap_kw.get("hline_label"),
+                               path=path, hline=hline, hline_label=hline_label,
                                logy=heatmap_kw.get("scale") == "log", refs=refs)
-    heatmap_kw.pop("hline", None)
-    heatmap_kw.pop("hline_label", None)
     return plot_cell_heatmap(cells, axes[0], axes[1], value, label=label, title=title,
                              slice_by=axes[2] if len(axes) > 2 else None, path=path,
                              **heatmap_kw)
@@ -413,18 +409,11 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
             ax.legend(loc="best")
             ax.set_ylim(-0.02, min(1.02, max(0.05, 1.15 * float(np.nanmax(_num(sub["ci_hi"]))))))
         elif len(cells):
-            xs = np.arange(len(cells))
-            yv = _num(cells["p_hat"])
-            yerr = np.vstack([yv - _num(cells["ci_lo"]), _num(cells["ci_hi"]) - yv])
-            ax.bar(xs, yv, yerr=np.nan_to_num(yerr), capsize=4, alpha=0.8,
-                   label=f"observed (two-sided {pct} CI)")
-            ax.plot(xs, _num(cells["upper"]), "v", color="tab:red", ms=9,
+            plot_cell_bars(cells, "p_hat", label="violation probability", lo="ci_lo", hi="ci_hi",
+                           bar_label=f"observed (two-sided {pct} CI)", ax=ax)
+            ax.plot(np.arange(len(cells)), _num(cells["upper"]), "v", color="tab:red", ms=9,
                     label=f"one-sided {pct} upper bound")
-            ax.set_xticks(xs, [str(c) for c in cells.get("cell", xs)])
-            ax.set_xlabel("cell")
-            ax.set_ylabel("violation probability")
             ax.legend(loc="best")
-            ax.grid(alpha=0.3, axis="y")
         else:
             _empty(ax, "no engagements")
         ax.set_title(title or "violation probability per cell")
@@ -463,8 +452,7 @@ def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_la
     fig = Figure(figsize=(7.5, 5.4), layout="constrained")
     ax = fig.subplots()
     if not len(cells):
-        _empty(ax, "no cells")
-        return _finish(fig, path)
+        return _empty(ax, "no cells", path)
     mask = np.asarray(mask, bool)
     xv, yv = _num(cells[x]), _num(cells[y])
     ax.scatter(xv[~mask], yv[~mask], s=30, color="0.6", label="dominated cells")
@@ -477,7 +465,8 @@ def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_la
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     ax.set_title(title or "gain recommendation: Pareto set of grid cells")
-    FigureCanvasAgg(fig).draw()   # final limits and layout: label boxes known in pixels
+    FigureCanvasAgg(fig)          # a renderer, for the label boxes in pixels
+    fig.draw_without_rendering()  # final limits and layout (nothing rasterized)
     _label_points(ax, xv[mask], yv[mask], cells[label_col].to_numpy()[mask])
     return _finish(fig, path)
 

@@ -38,6 +38,11 @@ def fmt_p(v) -> str:
     return f"{v:.3g}" if v >= 1e-3 else f"{v:.2e}"
 
 
+def _p_fmt(*extra) -> dict:
+    """A table's formatters: the probability columns (and ``extra``) by :func:`fmt_p`."""
+    return {c: fmt_p for c in ("p_hat", "ci_lo", "ci_hi", "upper", *extra)}
+
+
 def _axes_text(axes, values) -> str:
     return ", ".join(f"{axis_name(a)} = {rp.fmt_value(values[a])}" for a in axes if a in values)
 
@@ -161,8 +166,8 @@ def _overall_section(doc: Doc, s: ReportSummary) -> None:
     if s.zero_failure_upper is not None:
         orow["1 − β^(1/n)"] = s.zero_failure_upper
         orow["rule of three 3/n"] = o["rule_of_three"]
-    doc.table(pd.DataFrame([orow]), fmt={"rate": fmt_p, f"one-sided {pct} upper": fmt_p,
-                                         "1 − β^(1/n)": fmt_p, "rule of three 3/n": fmt_p})
+    doc.table(pd.DataFrame([orow]), fmt=_p_fmt("rate", f"one-sided {pct} upper", "1 − β^(1/n)",
+                                               "rule of three 3/n"))
     if not cert.get("certifiable", True):
         doc.p(f"**No certification claim**: {cert['note']}.")
         return
@@ -179,14 +184,13 @@ def _cells_section(doc: Doc, s: ReportSummary) -> None:
     show = ["cell", *s.run.axes, *CELL_COLUMNS]
     if "t_conv_median" in cells:
         show += ["t_conv_settled", "t_conv_median", "t_conv_p90"]
-    pfmt = {c: fmt_p for c in ("p_hat", "ci_lo", "ci_hi", "upper", "rule_of_three")}
     doc.p(f"k = failures, p_hat = k/n, [ci_lo, ci_hi] two-sided {pct}, upper = one-sided "
           f"{pct}, both by the `method` column (clopper-pearson: exact, for k = 0 upper = "
           f"1 − β^(1/n); replicate-t / clopper-pearson-pooled / none: non-i.i.d. design, see "
           f"the interval_note in summary.json), rule_of_three = 3/n (i.i.d., k = 0 only); margins, "
           "ε_ss in m; ε_ss over finite engagements; margin_worst = −∞ if a cell has a non-finite "
           "engagement (its metrics froze at the last finite sample).")
-    doc.table(cells[[c for c in show if c in cells]], fmt=pfmt)
+    doc.table(cells[[c for c in show if c in cells]], fmt=_p_fmt("rule_of_three"))
 
 
 # ====================================================================== grid maps
@@ -242,12 +246,10 @@ def _grid_figures(doc: Doc, cells: pd.DataFrame, axes, confidence) -> None:
             ratio = cells["eps_ss_p95"] / cells["ss_bound_printed_med"]
         cells["ss_ratio_log10"] = np.log10(ratio.where(ratio > 0))
     for name, col, label, kw, caption in _grid_specs(cells):
-        if col not in cells or not cells[col].notna().any():
-            continue
-        hline = 0.0 if col == "margin_worst" else None
-        fig = rp.plot_grid_metric(cells, axes, col, label=label, hline=hline,
-                                  hline_label="boundary" if hline is not None else None, **kw)
-        doc.figure(name, fig, caption)
+        if col in cells and cells[col].notna().any():
+            boundary = dict(hline=0.0, hline_label="boundary") if col == "margin_worst" else {}
+            doc.figure(name, rp.plot_grid_metric(cells, axes, col, label=label, **boundary, **kw),
+                       caption)
 
 
 def _grid_section(doc: Doc, s: ReportSummary) -> None:
@@ -374,9 +376,7 @@ def _worst_figures(doc: Doc, s: ReportSummary, group, number: int, plotted: set)
                    f"Engagement {rec['id']}: range error with −a and b, and speed error.")
         doc.figure(f"worst_{rec['id']}_traj3d", plots.plot_trajectory_3d(traj, title=label),
                    f"Engagement {rec['id']}: 3D trajectories of pursuer and target.")
-    a_vals, b_vals = group.rows["a"].unique(), group.rows["b"].unique()
-    a = float(a_vals[0]) if len(a_vals) == 1 else None
-    b = float(b_vals[0]) if len(b_vals) == 1 else None
+    a, b = (float(u[0]) if len(u := group.rows[c].unique()) == 1 else None for c in ("a", "b"))
     doc.figure(f"worst_overlay_{number}", dp.plot_error_overlay(overlay, a, b),
                f"Range error of the worst engagements ({group.title}), overlaid.")
 
@@ -438,8 +438,7 @@ def _holdout_section(doc: Doc, s: ReportSummary) -> None:
           f"initial conditions for every cell, i.e. common random numbers). Exact intervals at "
           f"{s.confidence:.0%}; `upper (selection run)` is the bound the cell had in the run that "
           "chose it.")
-    doc.table(s.holdout.table, fmt={c: fmt_p for c in ("p_hat", "ci_lo", "ci_hi", "upper",
-                                                       "upper (selection run)")})
+    doc.table(s.holdout.table, fmt=_p_fmt("upper (selection run)"))
 
 
 # ====================================================================== the document

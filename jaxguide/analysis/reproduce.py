@@ -33,6 +33,7 @@ import pandas as pd
 from jaxguide.analysis.rerun import write_engagement_dir
 from jaxguide.model.disturbances import DISTURBANCE_PRESETS
 from jaxguide.model.metrics import METRIC_NAMES
+from jaxguide.model.names import INTEGRATORS, LAWS
 from jaxguide.model.params import EngagementParams, Gains, Limits, SimConfig
 from jaxguide.model.plants import resolve_plant
 from jaxguide.model.scenarios import SCENARIOS, paper_scenario
@@ -42,8 +43,6 @@ from jaxguide.sim import validation
 from jaxguide.sim.trajectory import default_stride, jsonable, run_single
 from jaxguide.sim.validation import InputError
 
-LAWS = ("corrected", "as_printed")
-INTEGRATORS = ("rk4", "euler")
 PLANT_LABEL = {"kinematic": "P-Kinematic", "uncertain": "P-Uncertain", "lagged": "P-Lagged",
                "quadrotor": "P-SITL-like quadrotor"}
 SUMMARY_COLUMNS = ["law", "scenario", "plant", *METRIC_NAMES, "wall_s"]

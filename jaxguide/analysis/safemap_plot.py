@@ -9,11 +9,10 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
 from jaxguide.analysis import safemap as sm
-from jaxguide.analysis.plots import _styled
+from jaxguide.analysis.plots import _styled, save_figure
 from jaxguide.analysis.report_plots import axis_label
 
 COLOURS = {"safe": "#4caf50", "unsafe": "#e53935", "undecided": "#bdbdbd"}
-DPI = 150
 
 
 def _p_raster(spec: sm.MapSpec, frame: pd.DataFrame) -> np.ndarray:
@@ -64,4 +63,4 @@ def map_figure(spec: sm.MapSpec, frame: pd.DataFrame, engagements: int) -> Figur
 
 
 def save(fig: Figure, path) -> None:
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    save_figure(fig, path)

@@ -35,6 +35,7 @@ from matplotlib.figure import Figure
 from scipy.stats import norm
 
 from jaxguide.analysis.cells import nonfinite_mask
+from jaxguide.analysis.plots import save_figure
 from jaxguide.model.metrics import failed
 from jaxguide.sim.validation import InputError
 from jaxguide.study.designs import DESIGNS, block_size, morris_delta
@@ -302,7 +303,7 @@ def write_indices(out, table: pd.DataFrame) -> list[Path]:
     for name, sub in table.groupby("output", sort=False):
         fig = bar_chart(sub, str(name))
         paths.append(out / f"indices_{name}.png")
-        fig.savefig(paths[-1], dpi=110)
+        save_figure(fig, paths[-1])
     return paths
 
 

@@ -23,6 +23,7 @@ import pandas as pd
 
 from jaxguide.analysis.worst_case import ADAM, broadcast_params, rollout, with_profile
 from jaxguide.model import metrics
+from jaxguide.model.names import TUNE_NAMES
 from jaxguide.model.params import EngagementParams, SimConfig
 from jaxguide.sim import simulate as integrate
 
@@ -42,8 +43,9 @@ def gain_sensitivities(params: EngagementParams, config: SimConfig, temperature:
                        mode: str = "rev", checkpoint: bool = True) -> pd.DataFrame:
     """∂(margin_min, soft margin, eps_ss)/∂θ by reverse mode, with central differences.
 
-    ``mode="fwd"`` uses ``jax.jacfwd`` instead (the same pathwise derivative;
-    one tangent per parameter, cheaper to compile for the few parameters here),
+    ``mode="fwd"`` uses forward mode instead (the same pathwise derivative;
+    one tangent per parameter, cheaper to compile for the few parameters here;
+    with the differences' evaluations in the same vmapped ``jvp``),
     ``checkpoint=False`` no ``jax.checkpoint`` on the step (faster to compile,
     more memory in reverse mode).
 
@@ -65,28 +67,51 @@ def gain_sensitivities(params: EngagementParams, config: SimConfig, temperature:
     if mode not in ("rev", "fwd"):
         raise ValueError(f"mode: {mode!r}; allowed: rev, fwd")
     x0 = {k: base[k] for k in names}
-    jf = jax.jit(f)
-    jac = jax.jit((jax.jacrev if mode == "rev" else jax.jacfwd)(f))(x0)
+    steps = {k: fd_rel * max(abs(float(x0[k])), 1e-3) for k in names}
+    if mode == "fwd":
+        jac, fp, fm = _forward_with_differences(f, x0, steps)
+    else:
+        jf = jax.jit(f)
+        jac = jax.jit(jax.jacrev(f))(x0)
+        fp = {k: jf({**x0, k: x0[k] + steps[k]}) for k in names} if check_fd else None
+        fm = {k: jf({**x0, k: x0[k] - steps[k]}) for k in names} if check_fd else None
     rows = []
     for k in names:
-        v = float(x0[k])
-        h = fd_rel * max(abs(v), 1e-3)
-        if check_fd:
-            fp = jf({**x0, k: x0[k] + h})
-            fm = jf({**x0, k: x0[k] - h})
         for met in ("margin_min", "soft_margin", "eps_ss"):
             gval = float(jac[met][k])
-            fd = float((fp[met] - fm[met]) / (2 * h)) if check_fd else np.nan
+            fd = float((fp[k][met] - fm[k][met]) / (2 * steps[k])) if check_fd else np.nan
             err = abs(gval - fd)
-            rows.append(dict(param=k, value=v, metric=met, grad=gval, fd=fd, abs_err=err,
-                             rel_err=err / max(abs(fd), 1e-12)))
+            rows.append(dict(param=k, value=float(x0[k]), metric=met, grad=gval, fd=fd,
+                             abs_err=err, rel_err=err / max(abs(fd), 1e-12)))
     return pd.DataFrame(rows)
 
 
+def _forward_with_differences(f, x0: dict, steps: dict):
+    """``jacfwd(f)(x0)`` and ``f`` at x0 ± steps[k]·e_k, from one vmapped ``jvp``: f is traced
+    (and compiled) once, where ``jacfwd`` plus a jitted ``f`` traced the simulator twice.
+
+    Rows of the batch: x0 with each basis tangent (the Jacobian's columns), then x0 + h_k e_k
+    and x0 − h_k e_k with a zero tangent (the central differences' evaluations).
+
+    Returns:
+        ``(jac, f_plus, f_minus)``: ``jac[metric][k]``; ``f_plus[k]``, ``f_minus[k]``: f's dicts.
+    """
+    names = list(x0)
+    n = len(names)
+    sign = np.concatenate([np.zeros(n), np.ones(n), -np.ones(n)])
+    row_of = np.tile(np.arange(n), 3)
+    dtype = {k: jnp.result_type(x0[k]) for k in names}
+    points = {k: (jnp.asarray(x0[k]) + sign * steps[k] * (row_of == i)).astype(dtype[k])
+              for i, k in enumerate(names)}
+    tangents = {k: jnp.asarray(np.arange(3 * n) == i, dtype[k]) for i, k in enumerate(names)}
+    primal, tangent = jax.jit(jax.vmap(lambda x, t: jax.jvp(f, (x,), (t,))))(points, tangents)
+    jac = {met: {k: v[i] for i, k in enumerate(names)} for met, v in tangent.items()}
+    f_plus = {k: {met: v[n + i] for met, v in primal.items()} for i, k in enumerate(names)}
+    f_minus = {k: {met: v[2 * n + i] for met, v in primal.items()} for i, k in enumerate(names)}
+    return jac, f_plus, f_minus
+
+
 # ----------------------------------------------------------------------- gain tuning
-
-TUNE_NAMES = ("K1", "K2", "K_v", "w1", "w2")
-
 
 def _set_gains(params: EngagementParams, vals: dict) -> EngagementParams:
     g = params.gains

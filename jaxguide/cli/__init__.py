@@ -4,8 +4,10 @@ Each sub-command lives in its own module exposing register(subparsers), which
 adds a parser whose func(args) -> int checks the arguments (jaxguide.cli.args),
 calls the library and prints.  The command modules import the library only
 inside those functions, so building the parser (jaxguide --help, argparse
-errors) does not import JAX.  Invalid input (jaxguide.sim.validation.InputError)
-prints one line and exits with 2.
+errors) does not import JAX; each command checks its values (jaxguide.cli.args)
+before it imports the library, so a bad value does not import JAX either.
+Invalid input (InputError, JAX-free in jaxguide.sim.errors, or an argparse
+error: Parser) prints one line and exits with 2.
 """
 
 from __future__ import annotations
@@ -13,10 +15,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 import warnings
 
 from jaxguide import __version__
+from jaxguide.sim.errors import GuaranteeWarning, InputError
 
 COMMAND_MODULES = ("jaxguide.cli.simulate", "jaxguide.cli.reproduce", "jaxguide.cli.sweep",
                    "jaxguide.cli.rerun", "jaxguide.cli.report", "jaxguide.cli.bench",
@@ -24,12 +28,22 @@ COMMAND_MODULES = ("jaxguide.cli.simulate", "jaxguide.cli.reproduce", "jaxguide.
                    "jaxguide.cli.map")
 
 
+def _jax_option(name: str, value) -> None:
+    """Set a JAX option for this command without importing JAX: if JAX is not imported yet
+    (the command checks its arguments first, so a bad value never imports it), as the
+    environment variable JAX reads when it is imported; else through jax.config."""
+    if "jax" not in sys.modules:
+        os.environ[name.upper()] = "1" if value is True else str(value)
+        return
+    import jax  # lazy: already imported (an in-process second command), costs nothing
+
+    jax.config.update(name, value)
+
+
 def _enable_x64_early(argv) -> None:
     # jax_enable_x64 must be set before any array is created.
     if "--x64" in argv:
-        import jax  # lazy: only for --x64, so --help does not import JAX
-
-        jax.config.update("jax_enable_x64", True)
+        _jax_option("jax_enable_x64", True)
 
 
 #: JAX programs compiling faster than this are not worth a cache file (s).
@@ -59,10 +73,8 @@ def _enable_compile_cache() -> None:
     path = compile_cache_dir()
     if path is None:
         return
-    import jax  # lazy: after argument parsing, so --help does not import JAX
-
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
+    _jax_option("jax_compilation_cache_dir", path)
+    _jax_option("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -85,8 +97,29 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return text
 
 
+# argparse's messages: "argument FLAG: invalid choice: VALUE (choose from 'a', 'b')" and
+# "argument FLAG: WHAT".
+_INVALID_CHOICE = re.compile(r"argument (?P<flag>[^:]+): invalid choice: (?P<value>.*) "
+                             r"\(choose from (?P<allowed>.*)\)")
+_ARGUMENT = re.compile(r"\bargument (?P<flag>[^:]+): ")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse's own errors (an unknown choice, a missing or ill-typed option) in the
+    library's form: one line, "jaxguide: error: FLAG: ...; allowed: ...", exit status 2."""
+
+    def error(self, message):
+        m = _INVALID_CHOICE.fullmatch(message)
+        if m:
+            allowed = m["allowed"].replace("'", "")
+            message = f"{m['flag']}: unknown {m['value']}; allowed: {allowed}"
+        else:
+            message = _ARGUMENT.sub(r"\g<flag>: ", message) + f" (see '{self.prog} --help')"
+        self.exit(2, f"jaxguide: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="jaxguide", formatter_class=HelpFormatter,
         description="Monte Carlo robustness analysis of the 3D flexible target-enclosing\n"
                     "guidance law (barrier-Lyapunov safety): simulate, sweep, report.",
@@ -108,8 +141,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)     # --help and argument errors exit here, before JAX
     _enable_x64_early(argv)
     _enable_compile_cache()
-    from jaxguide.sim.validation import GuaranteeWarning, InputError  # lazy: keeps --help fast
-
     warnings.simplefilter("always", GuaranteeWarning)
     warnings.formatwarning = lambda msg, cat, *a, **k: f"jaxguide: warning: {msg}\n"
     try:

@@ -2,8 +2,10 @@
 
 Each check raises the library's InputError with one line naming the flag and
 what is allowed; jaxguide.cli.main prints it and exits with status 2.  This
-module imports nothing of the library at import time (the error class is
-imported when an error is raised), so building the parser stays fast.
+module imports only jaxguide.sim.errors and jaxguide.model.names (standard
+library only, no JAX), so building the parser and refusing a bad value or name
+both stay fast: every command checks its values and names here before it
+imports the library.
 """
 
 from __future__ import annotations
@@ -13,12 +15,13 @@ import math
 import os
 from pathlib import Path
 
+from jaxguide.model import names
+from jaxguide.sim import errors
+
 
 def input_error(message: str) -> Exception:
     """The library's InputError with message, to raise."""
-    from jaxguide.sim.validation import InputError  # lazy: keeps --help fast (imports JAX)
-
-    return InputError(message)
+    return errors.InputError(message)
 
 
 def out_of_range(flag: str, value, allowed: str) -> Exception:
@@ -40,15 +43,13 @@ def _finite(flag: str, v: float, allowed: str) -> None:
 
 def check_dt_tf(dt: float, tf: float) -> int:
     """--dt > 0 and --tf >= dt, both finite, at most MAX_STEPS steps; returns the steps."""
-    from jaxguide.sim import validation  # lazy: keeps --help fast (imports JAX)
-
     _finite("--dt", dt, "dt > 0 s")
     if dt <= 0:
         raise out_of_range("--dt", f"{dt:g}", "dt > 0 s")
     _finite("--tf", tf, "tf > 0 s")
     if tf <= 0:
         raise out_of_range("--tf", f"{tf:g}", "tf > 0 s")
-    return validation.n_steps(tf, dt, "--tf", "--dt")
+    return errors.n_steps(tf, dt, "--tf", "--dt")
 
 
 def check_number(flag: str, value: float, lo: float, hi: float = math.inf,
@@ -117,6 +118,34 @@ def check_file(flag: str, path) -> Path:
     return p
 
 
+def check_run_dir(flag: str, path) -> Path:
+    """An existing directory (a run directory written by 'jaxguide sweep')."""
+    p = Path(path)
+    if not p.is_dir():
+        raise input_error(f"{flag}: {str(p)!r} is not a directory; allowed: a directory "
+                          "written by 'jaxguide sweep'")
+    return p
+
+
+def check_study(flag: str, path) -> Path:
+    """A readable study file in valid TOML (its content is checked by the library)."""
+    p = check_file(flag, path)
+    errors.read_toml(p)
+    return p
+
+
+def check_probability(flag: str, value: float) -> float:
+    """A probability or confidence level strictly between 0 and 1 (NaN refused)."""
+    if not 0.0 < value < 1.0:
+        raise out_of_range(flag, f"{value:g}", f"0 < {flag.lstrip('-')} < 1")
+    return float(value)
+
+
+def choices(allowed) -> str:
+    """``{a,b,c}``: argparse's spelling of a list of names, as an option's metavar."""
+    return "{" + ",".join(allowed) + "}"
+
+
 def check_choice(flag: str, value: str, allowed, fold=str.lower) -> str:
     """value matched case-insensitively against allowed; returns the canonical name."""
     for name in allowed:
@@ -144,11 +173,9 @@ def check_amax(amax: float | None) -> float:
 
 def guidance_steps(guidance_dt: float | None, dt: float) -> int:
     """--guidance-dt in steps of dt (omitted or 0: every step)."""
-    from jaxguide.sim import validation  # lazy: keeps --help fast (imports JAX)
-
     try:
-        return validation.guidance_period_steps(guidance_dt, dt)
-    except validation.InputError as exc:
+        return errors.guidance_period_steps(guidance_dt, dt)
+    except errors.InputError as exc:
         msg = str(exc)
         msg = msg.split(": ", 1)[1] if msg.startswith("guidance_dt: ") else msg
         raise input_error(f"--guidance-dt: {msg}") from None
@@ -169,19 +196,30 @@ def check_vec3(flag: str, s: str) -> tuple[float, float, float]:
 
 def check_names(flag: str, s: str, allowed) -> tuple[str, ...]:
     """A non-empty comma-separated subset of allowed."""
-    names = tuple(n.strip() for n in s.split(",") if n.strip())
-    if not names or any(n not in allowed for n in names):
+    picked = tuple(n.strip() for n in s.split(",") if n.strip())
+    if not picked or any(n not in allowed for n in picked):
         raise input_error(f"{flag}: {s!r}; allowed: a comma-separated subset of {','.join(allowed)}")
-    return names
+    return picked
 
 
 # ---------------------------------------------------------------- shared options
+
+def check_run_values(args) -> None:
+    """simulate's and reproduce's --dt, --tf, --out and --integrator, before the library (and
+    JAX) is imported; --tf omitted (the paper's 100 s) is checked against --dt once the
+    library is in.  --integrator becomes its canonical name."""
+    check_number("--dt", args.dt, 0.0, unit="s")
+    if args.tf is not None:
+        check_dt_tf(args.dt, args.tf)
+    check_out("--out", args.out)
+    args.integrator = check_choice("--integrator", args.integrator, names.INTEGRATORS)
+
 
 def add_run_options(p: argparse.ArgumentParser) -> None:
     """--dt, --tf, --integrator, --x64, --out of simulate and reproduce."""
     p.add_argument("--dt", type=float, default=0.01, help="integration step, s (default 0.01)")
     p.add_argument("--tf", type=float, default=None, help="simulated time, s (default 100)")
-    p.add_argument("--integrator", default="rk4", metavar="{rk4,euler}",
+    p.add_argument("--integrator", default="rk4", metavar=choices(names.INTEGRATORS),
                    help="fixed-step integrator (default rk4)")
     p.add_argument("--x64", action="store_true", help="double precision (jax_enable_x64)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")

@@ -46,15 +46,14 @@ def cmd_certify(args) -> int:
     values = parse_set(args.set) if args.set is not None else None
     if args.cell is not None:
         checks.check_int("--cell", args.cell, 0)
-    for flag, v in (("--target-p", args.target_p), ("--confidence", args.confidence)):
-        if not 0.0 < v < 1.0:       # NaN fails too
-            raise checks.out_of_range(flag, f"{v:g}", f"0 < {flag.lstrip('-')} < 1")
+    checks.check_probability("--target-p", args.target_p)
+    checks.check_probability("--confidence", args.confidence)
     checks.check_min("--max-samples", args.max_samples)
     checks.check_min("--batch", args.batch)
     if args.seed is not None:
         checks.check_seed("--seed", args.seed)
     checks.check_devices("--devices", args.devices)
-    checks.check_file("STUDY", args.study)
+    checks.check_study("STUDY", args.study)
     checks.check_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.analysis import certify  # lazy: keeps --help fast (imports JAX)

@@ -29,16 +29,17 @@ import argparse
 import json
 
 from jaxguide.cli import args as checks
+from jaxguide.model import names
 
 
 def register(sub) -> None:
     p = sub.add_parser("falsify", help="worst-case target maneuver search (gradient vs gradient-free)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("study", nargs="?", help="study TOML (its base engagement); else --scenario")
-    p.add_argument("--scenario", default="MT", metavar="{ST,CVT,MT}",
+    p.add_argument("--scenario", default="MT", metavar=checks.choices(names.SCENARIOS),
                    help="paper scenario of the base engagement (without STUDY)")
-    p.add_argument("--plant", default="kinematic",
-                   help="plant: kinematic, uncertain, lagged or quadrotor")
+    p.add_argument("--plant", default="kinematic", metavar=checks.choices(names.PLANT_CHOICES),
+                   help="plant of the base engagement (without STUDY)")
     p.add_argument("--amax", default="1,3,3", help="target body-frame acceleration bounds r,gamma,chi, m/s^2")
     p.add_argument("--K2", type=float, default=None, help="override the sliding gain K2, m/s^2 (default: the scenario's)")
     p.add_argument("--b", type=float, default=None, help="override the outer bound b, m (default: the scenario's)")
@@ -67,7 +68,8 @@ def register(sub) -> None:
                    help="tune the gains by gradient ascent of the soft margin (writes tuning.csv)")
     p.add_argument("--tune-steps", type=int, default=20, help="Adam steps of the gain tuning")
     p.add_argument("--tune-lr", type=float, default=0.05, help="Adam step on the log-gains")
-    p.add_argument("--tune-names", default="K1,K2", help="comma-separated gains to tune")
+    p.add_argument("--tune-names", default="K1,K2",
+                   help=f"comma-separated gains to tune, a subset of {','.join(names.TUNE_NAMES)}")
     p.add_argument("--tune-batch", type=int, default=4,
                    help="engagements in the worst-case batch (zero maneuver + random bang-bang)")
     p.add_argument("--effort-budget", type=float, default=None,
@@ -76,16 +78,14 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _check_search(args) -> tuple:
-    """The search's flags, each refused with its allowed range before anything is computed."""
-    from jaxguide.model.plants import PLANT_CHOICES  # lazy: keeps --help fast (imports JAX)
-    from jaxguide.model.scenarios import SCENARIOS  # lazy: keeps --help fast
-
+def _check_values(args) -> tuple:
+    """The numeric flags and files, each refused with its allowed range before the library
+    (and JAX) is imported; returns the --amax bounds."""
+    checks.check_out("--out", args.out)
+    if args.rerun:
+        checks.check_file("--rerun", args.rerun)
     if args.study:
-        checks.check_file("STUDY", args.study)
-    else:
-        args.scenario = checks.check_choice("--scenario", args.scenario, SCENARIOS)
-        args.plant = checks.check_choice("--plant", args.plant, PLANT_CHOICES)
+        checks.check_study("STUDY", args.study)
     for flag in ("points", "starts", "iters"):
         checks.check_int(f"--{flag}", getattr(args, flag), 1)
     checks.check_int("--is", args.is_n, 0)
@@ -104,44 +104,44 @@ def _check_search(args) -> tuple:
             raise checks.input_error(f"--grad-cost: {args.grad_cost!r}; allowed: a number > 0 "
                                      "or 'measured'") from None
         checks.check_number("--grad-cost", cost, 0.0)
-    return checks.check_vec3("--amax", args.amax)
-
-
-def _check(args) -> tuple:
-    """The search's and the tuning's flags checked, in the order the command reports them."""
-    amax = _check_search(args)
-    if not args.tune_gains:
-        return amax, ()
-    from jaxguide.analysis.tuning import TUNE_NAMES  # lazy: keeps --help fast (imports JAX)
-
     checks.check_int("--tune-steps", args.tune_steps, 0)
     checks.check_int("--tune-batch", args.tune_batch, 1)
     checks.check_number("--tune-lr", args.tune_lr, 0.0)
-    names = checks.check_names("--tune-names", args.tune_names, TUNE_NAMES)
     if args.effort_budget is not None:
         checks.check_number("--effort-budget", args.effort_budget, 0.0)
-    return amax, names
+    return checks.check_vec3("--amax", args.amax)
+
+
+def _check_names(args) -> tuple:
+    """The name flags, checked against the library's lists of names (JAX-free) before the
+    library is imported; returns the gains to tune."""
+    if not args.study:
+        args.scenario = checks.check_choice("--scenario", args.scenario, names.SCENARIOS)
+        args.plant = checks.check_choice("--plant", args.plant, names.PLANT_CHOICES)
+    if not args.tune_gains:
+        return ()
+    return checks.check_names("--tune-names", args.tune_names, names.TUNE_NAMES)
 
 
 def run(args) -> int:
-    checks.check_out("--out", args.out)
+    amax = _check_values(args)
+    tune = () if args.rerun else _check_names(args)   # --rerun: the saved engagement decides
     from jaxguide.analysis import falsify_run, rerun  # lazy: keeps --help fast (imports JAX)
     from jaxguide.sim import validation  # lazy: keeps --help fast
 
     if args.rerun:
-        params, config, _ = rerun.load_engagement(checks.check_file("--rerun", args.rerun))
+        params, config, _ = rerun.load_engagement(args.rerun)
         validation.validate(params, config, warn=False)
         m = rerun.rerun_saved(args.rerun, args.out)
         print(json.dumps({k: m[k] for k in ("margin_min", "violated", "t_violation", "nonfinite")}))
         return 0
-    amax, names = _check(args)
     params, config = falsify_run.base_engagement(args.study, args.scenario, args.plant, amax,
                                                  args.points, args.tf, args.dt, args.phi,
                                                  args.K2, args.b)
     validation.validate(params, config, warn=False)   # the engagement as a whole, before compute
     if args.tune_gains:
         hist, gains, path = falsify_run.run_tuning(
-            params, config, args.out, steps=args.tune_steps, lr=args.tune_lr, names=names,
+            params, config, args.out, steps=args.tune_steps, lr=args.tune_lr, names=tune,
             batch=args.tune_batch, effort_budget=args.effort_budget,
             temperature=args.temperature, seed=args.seed)
         first, last = hist.iloc[0], hist.iloc[-1]

@@ -8,23 +8,18 @@ RUN_DIR/report).  See jaxguide.analysis.report.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from jaxguide.cli import args as checks
+from jaxguide.model import names
 
 
 def cmd_report(args) -> int:
-    run_dir = Path(args.run_dir)
-    if not run_dir.is_dir():
-        raise checks.input_error(f"RUN_DIR: {str(run_dir)!r} is not a directory; allowed: a "
-                                 "directory written by 'jaxguide sweep'")
+    run_dir = checks.check_run_dir("RUN_DIR", args.run_dir)
     worst = checks.check_min("--worst", args.worst, 0)
     holdout = checks.check_min("--holdout", args.holdout, 0)
     conv = checks.check_min("--conv-samples", args.conv_samples, 0)
-    if not (0.0 < args.confidence < 1.0):
-        raise checks.out_of_range("--confidence", f"{args.confidence:g}", "0 < c < 1")
-    if not (0.0 < args.target_p < 1.0) or math.isnan(args.target_p):
-        raise checks.out_of_range("--target-p", f"{args.target_p:g}", "0 < p < 1")
+    checks.check_probability("--confidence", args.confidence)
+    checks.check_probability("--target-p", args.target_p)
     if not (args.conv_tol > 0) or math.isinf(args.conv_tol):
         raise checks.out_of_range("--conv-tol", f"{args.conv_tol:g}", "> 0, finite")
     cells = checks.check_int("--holdout-cells", args.holdout_cells, 1)
@@ -73,8 +68,9 @@ def register(subparsers) -> None:
     p.add_argument("--target-p", type=float, default=1e-3, metavar="P",
                    help="violation probability to certify with zero failures (default 1e-3)")
     p.add_argument("--conv-samples", type=int, default=8, metavar="M",
-                   help="engagements per cell re-simulated for the convergence time "
-                        "(default 8; 0 = leave it out)")
+                   help="engagements per cell re-simulated for the convergence time when "
+                        "--conv-tol is not the streamed band 0.1 (then every engagement's "
+                        "t_settle is used); default 8; 0 = leave it out")
     p.add_argument("--conv-tol", type=float, default=0.1, metavar="F",
                    help="settling band of the convergence time, fraction of min(a, b) "
                         "(default 0.1)")
@@ -83,7 +79,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-sensitivities", action="store_true",
                    help="leave out the gain sensitivities (forward-mode derivatives of "
                         "margin_min and eps_ss of one engagement of the recommended cell)")
-    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
+    p.add_argument("--format", choices=names.FIGURE_FORMATS, default="png",
                    help="format of the figures in figures/ (png at 150 dpi, svg or pdf; "
                         "report.html embeds png or svg)")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")

@@ -9,18 +9,21 @@ scenario, plant and law (jaxguide.analysis.reproduce.reproduce).
 from __future__ import annotations
 
 from jaxguide.cli import args as checks
+from jaxguide.model import names
+
+#: --law: one law variant or both.
+LAW_CHOICES = names.LAWS + ("both",)
 
 
 def cmd_reproduce(args) -> int:
+    checks.check_run_values(args)   # before the library (and JAX) is imported
+    law = checks.check_choice("--law", args.law, LAW_CHOICES)
     from jaxguide.analysis import reproduce  # lazy: keeps --help fast (imports JAX)
 
     tf = checks.paper_tf(args.tf)
     checks.check_dt_tf(args.dt, tf)
-    checks.check_out("--out", args.out)
-    law = checks.check_choice("--law", args.law, reproduce.LAWS + ("both",))
-    laws = reproduce.LAWS if law == "both" else (law,)
-    integrator = checks.check_choice("--integrator", args.integrator, reproduce.INTEGRATORS)
-    res = reproduce.reproduce(args.out, args.dt, tf, laws, integrator, with_sitl=args.sitl,
+    laws = names.LAWS if law == "both" else (law,)
+    res = reproduce.reproduce(args.out, args.dt, tf, laws, args.integrator, with_sitl=args.sitl,
                               report=print)
     print(f"reproduce: {len(res['rows'])} runs in {res['wall_s']:.1f} s -> "
           f"{res['summary_md']}, {res['summary_csv']}")
@@ -32,7 +35,7 @@ def register(subparsers) -> None:
         "reproduce", help="all six paper runs, per law, with a summary table",
         description="Run ST, CVT, MT on P-Kinematic and P-Uncertain into OUT/<law>/<scenario>_<plant>/ "
                     "and write OUT/summary.md and OUT/summary.csv.")
-    p.add_argument("--law", default="both", metavar="{corrected,as_printed,both}",
+    p.add_argument("--law", default="both", metavar=checks.choices(LAW_CHOICES),
                    help="law variant(s) to run (default both)")
     p.add_argument("--sitl", action="store_true",
                    help="also run ST, CVT, MT on the P-SITL-like quadrotor plant (20 Hz guidance, "

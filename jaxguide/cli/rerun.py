@@ -10,9 +10,11 @@ rerun DIR --id N --out DIR2
 from __future__ import annotations
 
 from jaxguide.cli import args as checks
+from jaxguide.model import names
 
 
 def cmd_rerun(args) -> int:
+    checks.check_run_dir("RUN_DIR", args.run_dir)
     checks.check_int("--id", args.id, 0)
     checks.check_out("--out", args.out)
     from jaxguide.analysis import rerun  # lazy: keeps --help fast (imports JAX)
@@ -38,7 +40,7 @@ def register(subparsers) -> None:
     r.add_argument("--id", type=int, required=True, help="engagement id")
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--no-figures", action="store_true", help="skip the figures")
-    r.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
+    r.add_argument("--format", choices=names.FIGURE_FORMATS, default="png",
                    help="format of the three figures (png at 150 dpi, svg or pdf)")
     r.add_argument("--x64", action="store_true", help="float64 (must match the sweep)")
     r.set_defaults(func=cmd_rerun)

@@ -37,10 +37,9 @@ def cmd_sensitivity(args) -> int:
         if getattr(args, flag) is not None:
             checks.check_min(f"--{flag}", getattr(args, flag), 2 if flag == "samples" else 1)
     checks.check_int("--bootstrap", args.bootstrap, 0)
-    if not 0.0 < args.confidence < 1.0:       # NaN fails too
-        raise checks.out_of_range("--confidence", f"{args.confidence:g}", "0 < confidence < 1")
+    checks.check_probability("--confidence", args.confidence)
     checks.check_devices("--devices", args.devices)
-    checks.check_file("STUDY", args.study)
+    checks.check_study("STUDY", args.study)
     checks.check_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.analysis import sensitivity  # lazy: keeps --help fast (imports JAX)

@@ -28,7 +28,7 @@ def cmd_sweep(args) -> int:
         if getattr(args, flag) is not None:
             checks.check_min(f"--{flag}", getattr(args, flag))
     checks.check_devices("--devices", args.devices)
-    checks.check_file("STUDY", args.study)
+    checks.check_study("STUDY", args.study)
     checks.check_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.study import rundir, runner  # lazy: keeps --help fast (imports JAX)

@@ -27,9 +27,8 @@ parameters; sensor noise, alpha-beta rate estimation and measurement delay in
 from __future__ import annotations
 
 from jaxguide.model import fastmath
+from jaxguide.model.names import DISTURBANCE_PRESETS
 from jaxguide.model.params import DisturbanceSpec
-
-DISTURBANCE_PRESETS = ("kinematic", "uncertain")
 
 
 def uncertain_disturbance() -> DisturbanceSpec:

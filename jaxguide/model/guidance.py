@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from jaxguide.model.names import LAWS
 from jaxguide.model.params import Bounds, Gains, Limits, LawVariant
 
 
@@ -102,7 +103,7 @@ def barrier_term(eps, bounds: Bounds, law: LawVariant = "corrected"):
     elif law == "as_printed":
         den = jnp.where(pos, a2 - e2, b2 - e2)
     else:
-        raise ValueError(f"law: unknown variant {law!r}; allowed: 'corrected', 'as_printed'")
+        raise ValueError(f"law: unknown variant {law!r}; allowed: {', '.join(LAWS)}")
     return eps / den
 
 

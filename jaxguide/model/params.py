@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxguide.model.names import HOLD_CHOICES, LAG_CHOICES, PLANT_MODELS  # noqa: F401 (re-exported)
+
 
 def _leaf(x) -> jax.Array:
     """A parameter value as an array of JAX's default float dtype (f32 or f64)."""
@@ -308,15 +310,12 @@ LawVariant = Literal["corrected", "as_printed"]
 Integrator = Literal["rk4", "euler"]
 # The pursuer plant models SimConfig.plant selects (the user-facing ``plant``
 # values are jaxguide.model.plants.PLANT_CHOICES).
-PLANT_MODELS = ("kinematic", "lagged", "quadrotor")
 PlantModel = Literal["kinematic", "lagged", "quadrotor"]
 SensorModel = Literal["truth", "filtered"]
 # How a lateral command is held between guidance updates (SimConfig.hold,
 # jaxguide.model.engagement): a fixed inertial vector, a vector turning with the
 # velocity (constant-bank turn), or the body components re-expressed every step.
-HOLD_CHOICES = ("inertial", "turning", "body")
 HoldConvention = Literal["inertial", "turning", "body"]
-LAG_CHOICES = ("vector", "component")
 LagMode = Literal["vector", "component"]
 
 

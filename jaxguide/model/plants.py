@@ -12,9 +12,8 @@ one place that maps the value to ``(SimConfig.plant, EngagementParams.disturbanc
 from __future__ import annotations
 
 from jaxguide.model.disturbances import DISTURBANCE_PRESETS, disturbance_preset
-from jaxguide.model.params import PLANT_MODELS, DisturbanceSpec
-
-PLANT_CHOICES = DISTURBANCE_PRESETS + tuple(m for m in PLANT_MODELS if m not in DISTURBANCE_PRESETS)
+from jaxguide.model.names import PLANT_CHOICES
+from jaxguide.model.params import DisturbanceSpec
 
 
 def resolve_plant(name: str) -> tuple[str, DisturbanceSpec]:

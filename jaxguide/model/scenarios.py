@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxguide.model.names import SCENARIOS
 from jaxguide.model.params import Bounds, EngagementParams, Gains, InitialCondition, TargetSpec
 from jaxguide.model.plants import resolve_plant
 
-SCENARIOS = ("ST", "CVT", "MT")
 PAPER_TF = 100.0
 P0 = np.array([0.0, 0.0, 15.0])
 T0 = np.array([12.0, 12.0, 15.0])

@@ -1,6 +1,7 @@
 """Host-side input checks, run before anything is traced.
 
-Errors are :class:`InputError` (a ``ValueError``) with a one-line message
+Errors are :class:`InputError` (a ``ValueError``, defined JAX-free in
+:mod:`jaxguide.sim.errors` and re-exported here) with a one-line message
 that names the field and its allowed range; the CLI prints it and exits with
 status 2.  Conditions the paper only calls *sufficient* (the K2 bound, V_d
 above the target's top speed) are warnings, not errors.  Arrays may be
@@ -10,26 +11,16 @@ batched: every element is checked and the first offending index is named.
 from __future__ import annotations
 
 import math
-import os
 import warnings
 
 import numpy as np
 
 from jaxguide.model import theory
+from jaxguide.model.names import INTEGRATORS, LAWS, SENSOR_CHOICES
 from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES, PLANT_MODELS, EngagementParams, SimConfig
-
-
-class InputError(ValueError):
-    """Invalid user input; the message names the field and the allowed range."""
-
-
-# Time steps of one engagement: 1e5 s at dt = 0.01 s.  A limit checked before any
-# float -> int conversion, so tf = 1e308 or dt = 1e-300 is refused, not overflowed.
-MAX_STEPS = 10_000_000
-
-
-class GuaranteeWarning(UserWarning):
-    """An input outside the paper's sufficient conditions (the run still proceeds)."""
+# Re-exported: the errors and pure-Python checks live JAX-free in errors.py (fast CLI errors).
+from jaxguide.sim.errors import (MAX_STEPS, GuaranteeWarning, InputError,  # noqa: F401
+                                 available_memory, check_memory, guidance_period_steps, n_steps)
 
 
 def _where(bad):
@@ -54,10 +45,10 @@ def validate_config(config: SimConfig) -> None:
         raise InputError(f"dt: {config.dt!r} is out of range; allowed: dt > 0 s")
     if not 1 <= int(config.n_steps) <= MAX_STEPS:
         raise InputError(f"tf: gives {config.n_steps} steps; allowed: 1 <= tf / dt <= {MAX_STEPS}")
-    if config.integrator not in ("rk4", "euler"):
-        raise InputError(f"integrator: unknown {config.integrator!r}; allowed: rk4, euler")
-    if config.law not in ("corrected", "as_printed"):
-        raise InputError(f"law: unknown {config.law!r}; allowed: corrected, as_printed")
+    if config.integrator not in INTEGRATORS:
+        raise InputError(f"integrator: unknown {config.integrator!r}; allowed: {', '.join(INTEGRATORS)}")
+    if config.law not in LAWS:
+        raise InputError(f"law: unknown {config.law!r}; allowed: {', '.join(LAWS)}")
     if getattr(config, "hold", "inertial") not in HOLD_CHOICES:
         raise InputError(f"hold: unknown {config.hold!r}; allowed: {', '.join(HOLD_CHOICES)}")
     if getattr(config, "lag", "vector") not in LAG_CHOICES:
@@ -68,8 +59,8 @@ def validate_config(config: SimConfig) -> None:
         raise InputError(f"ss_fraction: {config.ss_fraction} is out of range; allowed: (0, 1]")
     if getattr(config, "plant", "kinematic") not in PLANT_MODELS:
         raise InputError(f"plant: unknown {config.plant!r}; allowed: {', '.join(PLANT_MODELS)}")
-    if getattr(config, "sensors", "truth") not in ("truth", "filtered"):
-        raise InputError(f"sensors: unknown {config.sensors!r}; allowed: truth, filtered")
+    if getattr(config, "sensors", "truth") not in SENSOR_CHOICES:
+        raise InputError(f"sensors: unknown {config.sensors!r}; allowed: {', '.join(SENSOR_CHOICES)}")
     if int(getattr(config, "delay_max", 0)) < 0:
         raise InputError(f"delay_max: {config.delay_max} is out of range; allowed: >= 0")
 
@@ -160,61 +151,3 @@ def _warn_guarantees(params: EngagementParams) -> None:
     if np.any(np.asarray(params.bounds.V_d) <= vmax):
         warnings.warn(f"V_d: not above the target's top speed ({np.max(vmax):g} m/s) for some "
                       "engagements; the paper assumes V_d > sup V_T", GuaranteeWarning, stacklevel=3)
-
-
-def n_steps(tf: float, dt: float, tf_name: str = "tf", dt_name: str = "dt") -> int:
-    """round(tf / dt), the number of steps, checked: finite, >= 1 and <= MAX_STEPS.
-
-    dt and tf must each be a finite number > 0; the ratio is checked as a float
-    before it becomes an int, so no value overflows.
-    """
-    for name, v in ((dt_name, dt), (tf_name, tf)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise InputError(f"{name}: {v!r} is out of range; allowed: a finite number > 0 s")
-    ratio = float(tf) / float(dt)     # inf, not an exception, on overflow
-    if not math.isfinite(ratio) or ratio > MAX_STEPS + 0.5:
-        raise InputError(f"{tf_name}: {tf:g} s / {dt_name} = {dt:g} s is more than {MAX_STEPS} "
-                         f"steps; allowed: 1 <= {tf_name} / {dt_name} <= {MAX_STEPS}")
-    if round(ratio) < 1:
-        raise InputError(f"{tf_name}: {tf:g} s is shorter than one step of {dt_name} = {dt:g} s; "
-                         f"allowed: {tf_name} >= {dt_name}")
-    return int(round(ratio))
-
-
-def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (MemAvailable), None if unknown."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, AttributeError):
-        return None
-
-
-def check_memory(field: str, n_bytes: float, what: str, allowed: str) -> None:
-    """Refuse, before allocating, a size whose estimate exceeds the available memory."""
-    avail = available_memory()
-    if avail is not None and n_bytes > avail:
-        raise InputError(f"{field}: {what} needs about {n_bytes / 2**30:.3g} GiB, more than the "
-                         f"{avail / 2**30:.3g} GiB of memory available; allowed: {allowed}")
-
-
-def guidance_period_steps(guidance_dt: float | None, dt: float) -> int:
-    """Zero-order-hold guidance period in steps; ``guidance_dt`` must be a multiple of dt."""
-    if guidance_dt is None or guidance_dt == 0:
-        return 1
-    if not (math.isfinite(guidance_dt) and guidance_dt > 0):
-        raise InputError(f"guidance_dt: {guidance_dt!r} is out of range; allowed: > 0 s")
-    n = guidance_dt / dt
-    if not n <= MAX_STEPS:      # also inf: round() would overflow
-        raise InputError(f"guidance_dt: {guidance_dt:g} s is more than {MAX_STEPS} steps of "
-                         f"dt = {dt:g} s; allowed: k * dt, k = 1 ... {MAX_STEPS}")
-    if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:
-        raise InputError(f"guidance_dt: {guidance_dt:g} s is not a positive multiple of "
-                         f"dt = {dt:g} s; allowed: k * dt, k = 1, 2, ...")
-    return int(round(n))

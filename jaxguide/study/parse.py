@@ -75,15 +75,16 @@ from __future__ import annotations
 
 import difflib
 import math
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from jaxguide.model import scenarios
+from jaxguide.model.names import INTEGRATORS, LAWS
 from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES
 from jaxguide.sim import validation
+from jaxguide.sim.errors import read_toml
 from jaxguide.sim.validation import InputError
 from jaxguide.study.designs import DESIGNS, check_design
 from jaxguide.study.dists import number, parse_dist
@@ -389,8 +390,8 @@ def _parse_sim(sim: Mapping) -> tuple[float, float, str, str, float]:
     if not (math.isfinite(tf) and tf >= dt):
         raise InputError(f"sim.tf: {tf:g} is out of range; allowed: tf >= dt = {dt:g} s")
     validation.n_steps(tf, dt, "sim.tf", "sim.dt")
-    integrator = _get_str(sim, "integrator", "rk4", ("rk4", "euler"), "sim.")
-    law = _get_str(sim, "law", "corrected", ("corrected", "as_printed"), "sim.")
+    integrator = _get_str(sim, "integrator", "rk4", INTEGRATORS, "sim.")
+    law = _get_str(sim, "law", "corrected", LAWS, "sim.")
     ss_fraction = number("sim.ss_fraction", sim.get("ss_fraction", 0.2))
     if not 0.0 < ss_fraction <= 1.0:
         raise InputError(f"sim.ss_fraction: {ss_fraction:g} is out of range; allowed: (0, 1]")
@@ -506,20 +507,6 @@ def parse_study(raw: Mapping, name: str = "study", text: str | None = None) -> S
     return study
 
 
-def _read_toml(path: Path) -> tuple[dict, str]:
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise InputError(f"study: cannot read {str(path)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise InputError(f"study: {path.name} is not UTF-8 text (byte {exc.start}); "
-                         "allowed: a UTF-8 TOML file") from None
-    try:
-        return tomllib.loads(text), text
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"study: {path.name} is not valid TOML: {exc}") from None
-
-
 def load_study(path_or_text: str | Path | Mapping, samples: int | None = None) -> Study:
     """Read and check a study: a path to a TOML file, or an already parsed dict.
 
@@ -530,7 +517,7 @@ def load_study(path_or_text: str | Path | Mapping, samples: int | None = None) -
         raw, text, name = dict(path_or_text), None, str(path_or_text.get("name", "study"))
     else:
         path = Path(path_or_text)
-        raw, text = _read_toml(path)
+        raw, text = read_toml(path)
         name = path.stem
     if samples is not None:
         if not (isinstance(samples, int) and samples >= 1):
