@@ -17,7 +17,7 @@ cd "$(dirname "$0")/.."
 OUT="${JAXGUIDE_BENCH_OUT:-benchmarks/results}"
 if [ "${JAXGUIDE_GPU_DRY_RUN:-0}" = 1 ]; then
   PY="${PYTHON:-python3}"
-  BATCHES=32 MAX_BATCH=32 MAX_STEPS=20 DTYPES=float32 DURATIONS=0.2 NUMPY_MAX=32 LIMIT=120 REPEATS=1
+  BATCHES=32 MAX_BATCH=32 MAX_STEPS=20 DTYPES=float32 DURATIONS=0.2 NUMPY_MAX=32 LIMIT=400 REPEATS=1  # LIMIT: a loaded shared machine
 else
   if [ -z "${VIRTUAL_ENV:-}" ]; then
     python3 -m venv .venv-gpu && . .venv-gpu/bin/activate

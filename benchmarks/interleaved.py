@@ -1,11 +1,19 @@
-"""Interleaved A/B throughput of XLA CPU settings (issue 12): native ISA vs the old AVX cap.
+"""Interleaved A/B throughput of variants of ``jaxguide bench`` (issue 12).
 
-    python -m benchmarks.interleaved --batch 10000 --tf 5 --reps 3
+    python -m benchmarks.interleaved --set isa  --batch 10000 --tf 5 --reps 3   # native ISA vs AVX cap
+    python -m benchmarks.interleaved --set tile --batch 10000 --tf 5 --reps 3   # tile (chunk) size sweep
+    python -m benchmarks.interleaved --set step --batch 10000 --tf 5 --reps 3   # unroll, XLA CPU options
+    python -m benchmarks.interleaved --set peers --batch 10000 --tf 30 --reps 2 [--x64]  # vs numba, NumPy
 
-Each repetition runs every variant once, in turn, each in its own process
-(``jaxguide bench --json``), so a shared, loaded machine slows all variants
-alike and the per-repetition ratio stays meaningful.  Writes
-``benchmarks/results/interleaved_isa.{md,jsonl}``.
+Each repetition runs every variant of the set once, in turn, each in its own
+process (``jaxguide bench --json``), so a shared, loaded machine slows all
+variants alike and the per-repetition ratio to the set's first variant (the
+reference) stays meaningful.  A variant is extra ``XLA_FLAGS``, extra bench
+arguments, and optionally a prelude run before the CLI (an experiment only:
+``unroll*`` patches ``jax.lax.scan`` to unroll the time scan, so a knob is added
+to the package only if it gains).  Writes
+``benchmarks/results/interleaved_<set>.{md,jsonl}`` with the CPU model and
+the load average of every run.
 """
 
 from __future__ import annotations
@@ -20,57 +28,142 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: name -> extra XLA_FLAGS (the compilation cache is off: compile times stay comparable)
-VARIANTS = {"native": "", "avx_cap": "--xla_cpu_max_isa=AVX"}
+_UNROLL = ("import jax\n_scan = jax.lax.scan\n"
+           "def scan(f, init, xs=None, length=None, **kw):\n"
+           "    if getattr(f, '__name__', '') == 'step':\n"
+           "        kw.setdefault('unroll', {n})\n"
+           "    return _scan(f, init, xs, length, **kw)\n"
+           "jax.lax.scan = scan\n")
 
 
-def bench(batch: int, tf: float, xla_flags: str, repeats: int) -> dict:
-    env = dict(os.environ, XLA_FLAGS=xla_flags, JAXGUIDE_COMPILE_CACHE="0")
-    r = subprocess.run([sys.executable, "-m", "jaxguide.cli", "bench", "--batch", str(batch),
-                        "--tf", repr(tf), "--repeats", str(repeats), "--json"],
-                       env=env, cwd=ROOT, capture_output=True, text=True, timeout=1800)
+def _v(flags: str = "", args=(), prelude: str = "", peer: str = "", peer_steps: int = 0) -> dict:
+    """A variant; ``peer``: a peer of benchmarks/peers/ instead of jaxguide (its worker in
+    benchmarks.throughput), for at most ``peer_steps`` steps (the rate does not depend on it)."""
+    return dict(flags=flags, args=list(args), prelude=prelude, peer=peer, peer_steps=peer_steps)
+
+
+#: set -> {variant name: variant}; the first variant of a set is its reference.
+SETS = {
+    "isa": {"native": _v(), "avx_cap": _v("--xla_cpu_max_isa=AVX")},
+    "tile": {f"tile_{c}": _v(args=("--chunk", str(c)))
+             for c in (1024, 128, 256, 512, 2048, 5000, 10000)},
+    "step": {"tile_1024": _v(), "vec512": _v("--xla_cpu_prefer_vector_width=512"),
+             "unroll2": _v(prelude=_UNROLL.format(n=2)), "unroll4": _v(prelude=_UNROLL.format(n=4)),
+             "no_thunks": _v("--xla_cpu_use_thunk_runtime=false"),
+             "concurrency_sched": _v("--xla_cpu_enable_concurrency_optimized_scheduler=true")},
+    # the one option of "step" that looked like a gain, again at the best tile (the whole batch)
+    "sched": {"tile_batch": _v(args=("--chunk", "1000000")),
+              "tile_batch_sched": _v("--xla_cpu_enable_concurrency_optimized_scheduler=true",
+                                     ("--chunk", "1000000"))},
+    # the targets of issue 12: jaxguide (as shipped: the CLI's defaults) against the peers
+    "peers": {"jaxguide": _v(), "jaxguide_tile_batch": _v(args=("--chunk", "1000000")),
+              "numba": _v(peer="numba", peer_steps=3000),
+              "numpy": _v(peer="numpy", peer_steps=100)},
+}
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
+def bench(batch: int, tf: float, variant: dict, repeats: int, x64: bool = False) -> dict:
+    """One ``jaxguide bench --json`` (or peer worker) in its own process (compilation cache
+    off: compile times stay comparable)."""
+    env = dict(os.environ, XLA_FLAGS=variant["flags"], JAXGUIDE_COMPILE_CACHE="0")
+    load0 = os.getloadavg()[0]
+    if variant["peer"]:
+        steps = min(int(round(tf / 0.01)), variant["peer_steps"])
+        cmd = ["-m", "benchmarks.throughput", "--worker", variant["peer"], "--batch", str(batch),
+               "--steps", str(steps), "--dtype", "float64" if x64 else "float32",
+               "--repeats", str(repeats)]
+    else:
+        code = variant["prelude"] + "import sys\nfrom jaxguide import cli\nsys.exit(cli.main(sys.argv[1:]))\n"
+        cmd = ["-c", code, "bench", "--batch", str(batch), "--tf", repr(tf), "--repeats", str(repeats),
+               "--json", *variant["args"], *(["--x64"] if x64 else [])]
+    r = subprocess.run([sys.executable, *cmd], env=env, cwd=ROOT, capture_output=True, text=True,
+                       timeout=1800)
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
-    return json.loads(line[-1]) if line else {"error": r.stderr[-500:]}
+    res = json.loads(line[-1]) if line else {"error": r.stderr[-500:]}
+    res.setdefault("load_avg", load0)
+    res["loadavg_after"] = Path("/proc/loadavg").read_text().split()[:3] if Path("/proc/loadavg").exists() else None
+    return res
+
+
+def table(name: str, variants: dict, rows: list, args) -> list[str]:
+    ref = next(iter(variants))
+    lines = [f"# Interleaved: {name} (batch {args.batch}, tf {args.tf:g} s, "
+             f"{'float64' if args.x64 else 'float32'} RK4 dt 0.01 s)", "",
+             f"Machine: {cpu_model()}, {os.cpu_count()} cores. Each repetition runs every variant once, "
+             "in turn, in its own process; the ratio is to the same repetition's "
+             f"`{ref}`. Load average (1 min) at the start of each run in brackets.", "",
+             "| rep | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
+    ratios = {v: [] for v in variants}
+    for rep in range(args.reps):
+        rr = {r["variant"]: r for r in rows if r["rep"] == rep}
+        base = rr.get(ref, {}).get("engagement_steps_per_s")
+        cells = []
+        for v in variants:
+            x = rr.get(v, {})
+            rate = x.get("engagement_steps_per_s")
+            if rate is None:
+                cells.append("error")
+                continue
+            if base:
+                ratios[v].append(rate / base)
+            cells.append(f"{rate:.3g}" + (f" ({rate / base:.2f}×)" if base else "")
+                         + f" [{x.get('load_avg') or 0:.1f}]")
+        lines.append(f"| {rep} | " + " | ".join(cells) + " |")
+    lines += ["", "Median ratio to the reference over the repetitions:", "",
+              "| variant | median ratio | median eng-steps/s | median compile s |", "|---|---|---|---|"]
+    for v in variants:
+        xs = [r for r in rows if r["variant"] == v and "engagement_steps_per_s" in r]
+        if xs:
+            lines.append(f"| {v} | {statistics.median(ratios[v]) if ratios[v] else float('nan'):.2f} | "
+                         f"{statistics.median(r['engagement_steps_per_s'] for r in xs):.3g} | "
+                         f"{statistics.median(r['compile_s'] for r in xs):.1f} |")
+    lines += ["", "Variants: " + "; ".join(f"`{v}`: XLA_FLAGS=`{d['flags']}` args=`{' '.join(d['args'])}`"
+                                          + (" (prelude: time scan unrolled)" if d["prelude"] else "")
+                                          for v, d in variants.items())]
+    return lines
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--set", default="isa", choices=sorted(SETS))
+    ap.add_argument("--only", default=None, help="comma-separated variants of the set (default all)")
     ap.add_argument("--batch", type=int, default=10_000)
     ap.add_argument("--tf", type=float, default=5.0)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=3, help="timed runs inside each bench")
+    ap.add_argument("--x64", action="store_true")
+    ap.add_argument("--tag", default=None, help="file stem (default interleaved_<set>)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = ap.parse_args(argv)
+    variants = SETS[args.set]
+    if args.only:
+        variants = {k: variants[k] for k in args.only.split(",")}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for rep in range(args.reps):
-        for name, flags in VARIANTS.items():
-            res = bench(args.batch, args.tf, flags, args.repeats)
+        for name, var in variants.items():
+            res = bench(args.batch, args.tf, var, args.repeats, args.x64)
             res.update(variant=name, rep=rep)
             rows.append(res)
             print(json.dumps({k: res.get(k) for k in ("variant", "rep", "engagement_steps_per_s",
                                                      "compile_s", "load_avg", "error")}), flush=True)
-    with open(out / "interleaved_isa.jsonl", "w") as fh:
+    stem = args.tag or f"interleaved_{args.set}"
+    with open(out / f"{stem}.jsonl", "w") as fh:
         for r in rows:
             fh.write(json.dumps(r) + "\n")
-    lines = [f"# Interleaved A/B: native ISA vs AVX cap (batch {args.batch}, tf {args.tf:g} s, "
-             "float32 RK4 dt 0.01 s)", "",
-             "| rep | native (eng-steps/s) | AVX cap (eng-steps/s) | native / cap | load avg |",
-             "|---|---|---|---|---|"]
-    ratios = []
-    for rep in range(args.reps):
-        n, c = (next(r for r in rows if r["rep"] == rep and r["variant"] == v) for v in VARIANTS)
-        if "error" in n or "error" in c:
-            continue
-        ratio = n["engagement_steps_per_s"] / c["engagement_steps_per_s"]
-        ratios.append(ratio)
-        lines.append(f"| {rep} | {n['engagement_steps_per_s']:.3g} | {c['engagement_steps_per_s']:.3g} "
-                     f"| {ratio:.2f} | {n.get('load_avg') or 0:.1f} |")
-    if ratios:
-        lines += ["", f"median ratio native / cap: {statistics.median(ratios):.2f} over {len(ratios)} "
-                  "repetitions (the machine was shared: see the load average)"]
-    (out / "interleaved_isa.md").write_text("\n".join(lines) + "\n")
+    lines = table(args.set, variants, rows, args)
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

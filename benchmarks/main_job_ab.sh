@@ -1,20 +1,25 @@
 #!/bin/bash
-# The main job (sweep + report --worst 5 --holdout 400) before and after, as measured for
-# benchmarks/results/main_job_tf10.md.  BASE: a checkout of the old commit (git archive);
-# S: the study (default: studies/default.toml with tf = 10 s); W: a scratch directory.
+# The README's main job (sweep studies/default.toml, then report --worst 5 --holdout 400), before
+# and after: each tree runs it twice in a row with its own compilation cache (run 1 cold, run 2
+# warm), so both see the same machine.  Prints one line per command (whole-command wall time)
+# and the report/sweep ratio per run.
+#   BASE=<a checkout of the old commit, e.g. git archive REV | tar -x -C DIR> bash benchmarks/main_job_ab.sh
+# S: the study (default studies/default.toml); W: a scratch directory; PY: the interpreter.
 set -u
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 BASE=${BASE:?a checkout of the commit to compare with}
 W=${W:-/tmp/jaxguide_main_job}
 PY=${PY:-$ROOT/.venv/bin/python}
-mkdir -p "$W" && rm -rf "$W"/cc "$W"/run*
-S=${S:-$W/default_tf10.toml}
-[ -f "$S" ] || sed 's/^tf = 100.0/tf = 10.0/' "$ROOT/studies/default.toml" > "$S"
-t() { local s=$(date +%s.%N); "$@" > /dev/null 2>&1; local rc=$?; echo "$(echo "$(date +%s.%N) - $s" | bc) rc=$rc"; }
-echo "before sweep: $(cd "$BASE" && PYTHONPATH=$BASE t "$PY" -m jaxguide.cli sweep "$S" --out "$W/run0")"
-echo "before report: $(cd "$BASE" && PYTHONPATH=$BASE t "$PY" -m jaxguide.cli report "$W/run0" --worst 5 --holdout 400)"
-for i in 1 2; do
-  echo "after$i sweep: $(cd "$ROOT" && JAXGUIDE_COMPILE_CACHE=$W/cc t "$PY" -m jaxguide.cli sweep "$S" --out "$W/run$i")"
-  echo "after$i report: $(cd "$ROOT" && JAXGUIDE_COMPILE_CACHE=$W/cc t "$PY" -m jaxguide.cli report "$W/run$i" --worst 5 --holdout 400)"
+S=$(cd "$(dirname "${S:-$ROOT/studies/default.toml}")" && pwd)/$(basename "${S:-default.toml}")
+rm -rf "$W" && mkdir -p "$W"
+secs() { local s=$(date +%s.%N); "$@" > /dev/null 2>&1; local rc=$?; printf '%.1f' "$(echo "$(date +%s.%N) - $s" | bc)"; [ $rc = 0 ] || printf ' (rc %s)' $rc; }
+echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; study $S"
+for tree in before after; do
+  dir=$BASE; [ $tree = after ] && dir=$ROOT
+  for i in 1 2; do
+    run=$W/$tree$i
+    sweep=$(cd "$dir" && PYTHONPATH=$dir JAXGUIDE_COMPILE_CACHE=$W/cc_$tree secs "$PY" -m jaxguide.cli sweep "$S" --out "$run")
+    report=$(cd "$dir" && PYTHONPATH=$dir JAXGUIDE_COMPILE_CACHE=$W/cc_$tree secs "$PY" -m jaxguide.cli report "$run" --worst 5 --holdout 400)
+    echo "$tree run $i (cache $([ $i = 1 ] && echo cold || echo warm)): sweep $sweep s, report $report s, report/sweep $(echo "scale=2; ${report%% *} / ${sweep%% *}" | bc), load $(cut -d' ' -f1 /proc/loadavg)"
+  done
 done
-echo "load $(cat /proc/loadavg)"

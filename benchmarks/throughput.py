@@ -87,9 +87,12 @@ def _call(cmd, timeout=900):
     return json.loads(lines[-1])
 
 
-def jaxguide_run(batch, steps, dtype, repeats, dt, devices=None, flops=False):
+def jaxguide_run(batch, steps, dtype, repeats, dt, devices=None, flops=False, chunk="batch"):
+    """``jaxguide bench`` in its own process; ``chunk``: its tile (``"batch"``: the whole batch
+    in one tile, split over the devices, which is what a sweep with ``--chunk`` = batch runs)."""
+    tile = batch if chunk == "batch" else int(chunk)
     cmd = [sys.executable, "-m", "jaxguide.cli", "bench", "--batch", str(batch), "--tf", repr(steps * dt),
-           "--dt", repr(dt), "--repeats", str(repeats), "--json"]
+           "--dt", repr(dt), "--repeats", str(repeats), "--chunk", str(tile), "--json"]
     if dtype == "float64":
         cmd.append("--x64")
     if devices:
@@ -153,6 +156,9 @@ def main(argv=None):
     ap.add_argument("--durations", default=None, help="comma list of tf (s) for the memory-vs-duration runs")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--tag", default="throughput", help="basename of the output files")
+    ap.add_argument("--chunk", default="batch",
+                    help="jaxguide's tile (a sweep's --chunk): an integer, or 'batch' (default: one tile "
+                         "per batch; benchmarks/results/interleaved_tile.md: larger tiles are faster)")
     # worker mode
     ap.add_argument("--worker", default=None)
     ap.add_argument("--batch", type=int)
@@ -183,11 +189,11 @@ def main(argv=None):
     for dtype in dtypes:
         for b in batches:
             steps = steps_for(b, work_j, 200, args.max_steps or (20_000 if q else 100_000))
-            add(jaxguide_run(b, steps, dtype, args.repeats, args.dt, flops=(b == 1000 and dtype == "float32")),
-                kind="batch")
+            add(jaxguide_run(b, steps, dtype, args.repeats, args.dt, flops=(b == 1000 and dtype == "float32"),
+                             chunk=args.chunk), kind="batch")
         if dtype == "float32" and 10_000 in batches:   # single device, to show what sharding gives
             add(jaxguide_run(10_000, steps_for(10_000, work_j, 200, 10**5), dtype, args.repeats, args.dt,
-                             devices=1), kind="one_device")
+                             devices=1, chunk=args.chunk), kind="one_device")
         for impl in peers:
             if impl == "scipy":
                 if dtype != "float64":
@@ -207,7 +213,8 @@ def main(argv=None):
     b_dur = min(b_dur, 10_000) if args.max_steps is None else b_dur
     durs = [float(x) for x in (args.durations or ("1,10,50" if q else "1,10,100")).split(",")]
     for tf in durs:
-        add(jaxguide_run(b_dur, int(round(tf / args.dt)), "float32", args.repeats, args.dt), kind="duration")
+        add(jaxguide_run(b_dur, int(round(tf / args.dt)), "float32", args.repeats, args.dt, chunk=args.chunk),
+            kind="duration")
 
     info = cpu_info()
     write(rows, out, args.tag, info, args)
@@ -240,7 +247,7 @@ def write(rows, out, tag, info, args):
         for r in rows:
             w.writerow(r)
     notes = {
-        "jaxguide": "vmapped-equivalent SoA scan, shard_map over host devices, ZOH guidance",
+        "jaxguide": "the sweep's chunk program (SoA scan), tiles split over host devices, ZOH guidance",
         "numpy": "batch-vectorized NumPy, same step formulation",
         "numba": "@njit(parallel=True), prange over engagements, same formulation",
         "scipy": "solve_ivp RK45 per engagement, guidance continuous (no ZOH)",

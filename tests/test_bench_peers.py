@@ -150,6 +150,7 @@ def test_soa_batch_matches_vmap_of_simulate(x64):
 def test_step_cost_counts_one_step():
     c = bench.step_cost(64)
     assert 500 < c["flops"] < 20_000 and c["transcendentals"] > 0
+    assert 10 <= c["kernels"] < 1000            # loop fusions of one step (the profile's count)
 
 
 def test_bench_cli_prints_one_json_object():

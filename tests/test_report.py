@@ -18,6 +18,7 @@ import re
 from html.parser import HTMLParser
 from pathlib import Path
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -531,3 +532,15 @@ def test_reaching_time_estimate():
     assert t[2] == pytest.approx((25.0 - 4.0) * 0.011 * 8.0 / 2.85)   # ε(0) = −2: c = a
     assert t[3] == math.inf                                  # K2 < sup|Δ|: never
     assert np.isnan(reaching_time_estimate(pd.DataFrame(dict(K1=[1.0])))).all()
+
+
+@pytest.mark.parametrize("n,cap", [(1200, 1024), (5, 1024), (1024, 1024), (3000, 8192), (100_000, 8192)])
+def test_hold_out_chunks_are_balanced(n, cap):
+    """As few chunks as the cap allows, of equal size (a multiple of LANES per device), so
+    the padding is under one LANES block per device and chunk."""
+    from jaxguide.sim.simulate import LANES   # the lane width the chunks are rounded to
+    chunk = resimulate.balanced_chunk(n, cap)
+    n_dev = len(jax.local_devices())
+    n_chunks = -(-n // chunk)
+    assert n_chunks == -(-n // cap) and chunk % (LANES * n_dev) == 0
+    assert n_chunks * chunk - n < n_chunks * LANES * n_dev

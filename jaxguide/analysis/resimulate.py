@@ -37,6 +37,9 @@ from jaxguide.study.table import expand, needs_random_inputs, params_from_table
 
 RERUN_CHUNK = 32     # fixed batch shape of re-simulations (one compile per report)
 RERUN_SAMPLE_DT = 0.02
+#: Largest hold-out chunk at least (a chunk of metrics holds about 2 KiB per engagement; a
+#: larger tile amortises the step's fixed cost per loop: benchmarks/results/interleaved_tile.md)
+HOLDOUT_CHUNK = 8192
 
 #: What re-simulating a stored run can raise, so that a report catches it and goes on:
 #: a study or results table the current code cannot use (InputError from the study
@@ -151,14 +154,23 @@ def pin_study(raw: dict, axis_values: dict, samples: int, seed: int) -> dict:
     return s
 
 
+def balanced_chunk(n: int, max_chunk: int) -> int:
+    """The chunk that splits ``n`` rows into as few chunks as ``max_chunk`` allows, of equal size
+    (a multiple of :data:`jaxguide.sim.simulate.LANES` per device): 1,200 rows in chunks of at
+    most 1,024 compute 2 × 608, where chunks of 1,024 would compute 2,048."""
+    n_chunks = -(-n // max(1, int(max_chunk)))
+    return integrate.lanes_multiple(-(-n // n_chunks), len(jax.local_devices()))
+
+
 def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.DataFrame]:
     """Fresh samples of several grid cells (the study pinned to each), run in memory as one plan.
 
     ``cells``: one ``axis_values`` dict (:func:`pin_study`) per cell.  The
     pinned tables are stacked into one plan (engagement ids renumbered
     0..len(cells)·n − 1, so each cell gets its own random inputs) and run in
-    the study's own chunk: the sweep's program, loaded from the CLI's
-    persistent compilation cache, with padding only in the last chunk.
+    balanced chunks no larger than the study's or :data:`HOLDOUT_CHUNK`
+    (:func:`balanced_chunk`), so little is padded; the results do not depend
+    on the chunk.
 
     Returns:
         One results table per cell, in the order of ``cells``.
@@ -170,5 +182,6 @@ def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.Data
         raise ValueError("hold-out: the pinned cells need different simulator settings")
     table = pd.concat([p.table for p in plans], ignore_index=True)
     table["id"] = np.arange(len(table), dtype=np.int64)
-    results = run_plan(dataclasses.replace(plans[0], table=table), out=None)
+    results = run_plan(dataclasses.replace(plans[0], table=table), out=None,
+                       chunk=balanced_chunk(len(table), max(plans[0].study.chunk, HOLDOUT_CHUNK)))
     return [results.iloc[i * n:(i + 1) * n] for i in range(len(cells))]

@@ -10,11 +10,14 @@ fixed-step RK4 at ``dt`` (0.01 s by default), metrics only (no trajectory).
 
 The figure of merit is *engagement-steps per second* (batch × steps / s),
 independent of the simulated duration because the simulator's memory and
-per-step cost are constant in time.  The batch is sharded over every local
-device of the default backend (on a CPU, ``jax_num_cpu_devices`` host
-devices, one per core: XLA's CPU client runs one fused loop on one thread, so
-this is how both cores are used) with ``shard_map``; each device simulates its
-slice independently, no communication.
+per-step cost are constant in time.  What is timed is the sweep's own path
+(:func:`measure`): the batch in tiles of ``chunk`` engagements, each tile one
+call of the sweep's compiled chunk (the whole time scan inside it), split over
+every local device with one thread per device (on a CPU, ``jax_num_cpu_devices``
+host devices, one per core: XLA's CPU client runs one fused loop on one thread,
+so this is how both cores are used).  The runner is passed in
+(:class:`jaxguide.study.chunks.ChunkRunner`, the study layer's), so the bench
+cannot drift from what a sweep runs.
 """
 
 from __future__ import annotations
@@ -28,16 +31,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-
-try:
-    from jax import shard_map
-except ImportError:  # older JAX: still in jax.experimental
-    from jax.experimental.shard_map import shard_map
 
 from jaxguide.model.params import EngagementParams, SimConfig, TargetSpec
 from jaxguide.model.scenarios import paper_scenario
 from jaxguide.sim import simulate as integrate
+from jaxguide.sim.batching import padded_indices
 from jaxguide.sim.draws import key_words
 
 BODY_AMAX = (0.2, 1.0, 1.0)
@@ -77,20 +75,6 @@ def workload_config(n_steps: int, dt: float = 0.01) -> SimConfig:
                      save_stride=None, random_inputs=True)
 
 
-def sharded_simulator(config: SimConfig, devices=None):
-    """A jitted ``(keys, params) -> metrics`` with the batch split over ``devices``."""
-    devices = list(devices if devices is not None else jax.local_devices())
-    if len(devices) == 1:
-        return jax.jit(lambda k, p: integrate.simulate_soa(k, p, config)[0]), None
-    mesh = Mesh(np.array(devices), ("b",))
-    body = lambda k, p: integrate.simulate_soa(k, p, config)[0]  # noqa: E731
-    try:  # each shard's scan carry mixes per-shard and constant values: no VMA check
-        fn = shard_map(body, mesh=mesh, in_specs=(P("b"), P("b")), out_specs=P("b"), check_vma=False)
-    except TypeError:  # older JAX
-        fn = shard_map(body, mesh=mesh, in_specs=(P("b"), P("b")), out_specs=P("b"), check_rep=False)
-    return jax.jit(fn), NamedSharding(mesh, P("b"))
-
-
 def peak_rss_mb() -> float:
     """Peak resident set size of this process (VmHWM), MiB."""
     try:
@@ -110,7 +94,8 @@ def step_cost(batch: int = 1024, dt: float = 0.01):
     on a batch and divides XLA's ``cost_analysis()`` by the batch size.  XLA
     counts each elementwise float add/mul/div/compare/select as one FLOP and
     sqrt (and any exp/log/trig) as a transcendental; integer ops of the random
-    draw are not FLOPs.
+    draw are not FLOPs.  ``kernels``: the loop fusions of one step (each a separate pass
+    over the batch's arrays; a count per step, not per engagement).
     """
     keys, params = workload(batch)
     config = workload_config(100, dt)
@@ -125,54 +110,77 @@ def step_cost(batch: int = 1024, dt: float = 0.01):
         return integrate.make_step(k0, k1, soa, config)[0]
 
     def cost(f):
-        ca = jax.jit(f).lower(k0, k1, soa).compile().cost_analysis()
+        compiled = jax.jit(f).lower(k0, k1, soa).compile()
+        ca = compiled.cost_analysis()
         ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-        return {k: float(ca.get(k, 0.0)) for k in ("flops", "transcendentals", "bytes accessed")}
+        out = {k: float(ca.get(k, 0.0)) for k in ("flops", "transcendentals", "bytes accessed")}
+        # each fusion of the entry computation is one loop over the batch (one kernel call)
+        txt = compiled.as_text()
+        out["kernels"] = float(txt[txt.find("ENTRY"):].count(" fusion("))
+        return out
 
     full, init = cost(one), cost(init_only)
-    return {k: (full[k] - init[k]) / batch for k in full}
+    res = {k: (full[k] - init[k]) / batch for k in full}
+    res["kernels"] = full["kernels"] - init["kernels"]   # per step, not per engagement
+    return res
 
 
 def _dtype_name():
     return str(jnp.zeros(()).dtype)
 
 
-def measure(batch: int, n_steps: int, dt: float = 0.01, repeats: int = 3, devices=None,
-            seed: int = 0) -> dict:
-    """Time jaxguide's batch simulator on the benchmark workload.
+def tile_params(padded: int, random_maneuver: bool = True) -> EngagementParams:
+    """The parameters of one tile of ``padded`` rows (every engagement shares them)."""
+    return workload(padded, random_maneuver=random_maneuver)[1]
 
-    Compile time (lowering + XLA compile) is reported apart; the rate is the
-    median over ``repeats`` timed runs after one warm-up run.
+
+def tile_ids(batch: int, chunk: int, padded: int) -> list[np.ndarray]:
+    """Engagement ids of each tile of a ``batch``, as a sweep pads its chunks
+    (:func:`jaxguide.sim.batching.padded_indices`)."""
+    return [padded_indices(lo, min(batch, lo + chunk), padded) for lo in range(0, batch, chunk)]
+
+
+def _run_tiles(runner, tiles, params, chunk: int, batch: int) -> dict:
+    """Every tile through ``runner``, its padding rows dropped (as a sweep stores them)."""
+    outs = [runner(ids, params) for ids in tiles]
+    keep = [min(chunk, batch - j * chunk) for j in range(len(tiles))]
+    return {k: np.concatenate([np.asarray(o[k])[:n] for o, n in zip(outs, keep)]) for k in outs[0]}
+
+
+def measure(runner, batch: int, chunk: int, n_steps: int, dt: float = 0.01,
+            repeats: int = 3) -> dict:
+    """Time the sweep's path on the benchmark workload: ``batch`` engagements in tiles of
+    ``chunk``, each tile one call of ``runner`` (``(ids, params) -> metrics``, padded to
+    ``runner.padded_size(chunk)`` rows, split over ``runner.devices``).
+
+    The rate is the median over ``repeats`` timed runs after one warm-up run;
+    ``compile_s`` is the first tile's time less one tile's share of that median
+    (the compilation, one per device, concurrently).
     """
-    devices = list(devices if devices is not None else jax.local_devices())
-    n_dev = len(devices)
-    if batch % n_dev:
-        devices, n_dev = devices[:1], 1
-    config = workload_config(n_steps, dt)
-    keys, params = workload(batch, seed)
-    fn, sharding = sharded_simulator(config, devices)
-    if sharding is not None:
-        keys, params = jax.device_put((keys, params), sharding)
+    chunk = min(int(chunk), int(batch))
+    padded = runner.padded_size(chunk)
+    tiles, params = tile_ids(batch, chunk, padded), tile_params(padded)
     t0 = time.perf_counter()
-    compiled = fn.lower(keys, params).compile()
-    compile_s = time.perf_counter() - t0
-    out = compiled(keys, params)
-    jax.block_until_ready(out)
+    runner(tiles[0], params)
+    first_s = time.perf_counter() - t0
     times = []
-    for _ in range(max(1, repeats)):
+    for _ in range(1 + max(1, repeats)):
         t0 = time.perf_counter()
-        out = compiled(keys, params)
-        jax.block_until_ready(out)
+        out = _run_tiles(runner, tiles, params, chunk, batch)
         times.append(time.perf_counter() - t0)
+    times = times[1:]                                # the first full run warms caches
     med = statistics.median(times)
-    eps_max = np.asarray(out["eps_max"])
-    dev = devices[0]
+    eps_max = out["eps_max"]
+    dev = runner.devices[0]
     return dict(
-        impl="jaxguide", batch=int(batch), steps=int(n_steps), dt=float(dt), tf=float(n_steps * dt),
+        impl="jaxguide", path="tiles", batch=int(batch), chunk=chunk, chunk_padded=int(padded),
+        n_tiles=len(tiles), steps=int(n_steps), dt=float(dt), tf=float(n_steps * dt),
         dtype=_dtype_name(), device=f"{dev.platform}:{getattr(dev, 'device_kind', '')}".rstrip(":"),
-        n_devices=n_dev, compile_s=compile_s, run_s=times, median_s=med,
-        engagement_steps_per_s=batch * n_steps / med, best_engagement_steps_per_s=batch * n_steps / min(times),
+        n_devices=len(runner.devices), compile_s=max(first_s - med / len(tiles), 0.0), run_s=times,
+        median_s=med, engagement_steps_per_s=batch * n_steps / med,
+        best_engagement_steps_per_s=batch * n_steps / min(times),
         peak_rss_mb=peak_rss_mb(), finite=bool(np.isfinite(eps_max).all()),
         eps_max_mean=float(np.nanmean(eps_max)), jax_version=jax.__version__,
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
         cpu=platform.processor() or platform.machine(), load_avg=os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     )
