@@ -1,4 +1,4 @@
-"""Interleaved A/B throughput of variants of ``jaxguide bench`` (issue 12).
+"""Interleaved A/B throughput of variants of ``jaxguide bench``.
 
     python -m benchmarks.interleaved --set isa  --batch 10000 --tf 5 --reps 3   # native ISA vs AVX cap
     python -m benchmarks.interleaved --set tile --batch 10000 --tf 5 --reps 3   # tile (chunk) size sweep
@@ -55,7 +55,7 @@ SETS = {
     "sched": {"tile_batch": _v(args=("--chunk", "1000000")),
               "tile_batch_sched": _v("--xla_cpu_enable_concurrency_optimized_scheduler=true",
                                      ("--chunk", "1000000"))},
-    # the targets of issue 12: jaxguide (as shipped: the CLI's defaults) against the peers
+    # the release targets: jaxguide (as shipped: the CLI's defaults) against the peers
     "peers": {"jaxguide": _v(), "jaxguide_tile_batch": _v(args=("--chunk", "1000000")),
               "numba": _v(peer="numba", peer_steps=3000),
               "numpy": _v(peer="numpy", peer_steps=100)},

@@ -1,4 +1,4 @@
-"""``jaxguide bench`` measures the sweep's path (issue 12): tiles of ``--chunk`` engagements,
+"""``jaxguide bench`` measures the sweep's path: tiles of ``--chunk`` engagements,
 each one call of the sweep's compiled chunk (jaxguide.study.chunks.ChunkRunner)."""
 
 from __future__ import annotations

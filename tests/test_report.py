@@ -196,7 +196,9 @@ def test_streamed_convergence_time_agrees_with_resimulated(run_dir):
     (∞) is seen by both."""
     run = load_run(run_dir)
     s = compute_summary(run, worst=0, conv_samples=2, sensitivities=False)
+    assert s.conv_note.startswith("for every engagement (the streamed metric t_settle)")
     np.testing.assert_array_equal(s.df["t_conv"], run.df["t_settle"])
+    assert s.cells["t_conv_n"].sum() == len(run.df)   # every engagement rates its cell
     band = metrics.SETTLE_BAND * (1 + 1e-6)      # the same band, but not the streamed one
     r = compute_summary(run, worst=0, conv_samples=2, conv_tol=band, sensitivities=False)
     assert r.conv_note.startswith("for 2 re-simulated")

@@ -1,5 +1,5 @@
 """Figures are written one way (jaxguide.analysis.plots.save_figure): at >= 150 dpi in the
-format of the file's suffix, without a needless cropping pass (issue 13, items 2 and 4)."""
+format of the file's suffix, without a needless cropping pass."""
 
 from __future__ import annotations
 
@@ -72,8 +72,9 @@ def test_save_figures_with_a_helper_process_writes_the_same_bytes(tmp_path):
     n = 2 * plots.MIN_FIGURES_PER_HELPER
     plots.save_figures([(f, tmp_path / f"serial_{i}.png") for i, f in enumerate(_line_figures(n))],
                        helpers=0)
-    plots.save_figures([(f, tmp_path / f"shared_{i}.png") for i, f in enumerate(_line_figures(n))],
-                       helpers=1)
+    helped = plots.save_figures([(f, tmp_path / f"shared_{i}.png")
+                                 for i, f in enumerate(_line_figures(n))], helpers=1)
+    assert 0 < helped < n      # the helper drew some, this process the others
     for i in range(n):
         assert (tmp_path / f"serial_{i}.png").read_bytes() == (tmp_path / f"shared_{i}.png").read_bytes()
 
@@ -85,5 +86,6 @@ def test_save_figures_falls_back_when_no_helper_can_start(tmp_path, monkeypatch)
 
     monkeypatch.setattr(plots, "_save_shared", broken)
     figs = _line_figures(plots.MIN_FIGURES_PER_HELPER)
-    plots.save_figures([(f, tmp_path / f"{i}.png") for i, f in enumerate(figs)], helpers=1)
+    assert plots.save_figures([(f, tmp_path / f"{i}.png") for i, f in enumerate(figs)],
+                              helpers=1) == 0
     assert all((tmp_path / f"{i}.png").stat().st_size > 0 for i in range(len(figs)))

@@ -1,4 +1,4 @@
-"""The P-SITL default boundary layer (issue 15).
+"""The P-SITL default boundary layer.
 
 ``SITL_PHI`` is chosen from ``python -m benchmarks.guidance_rate --only phi``: the sampled
 z-loop z⁺ = (1 − K2 h/φ) z + hΔ is stable only for φ > K2 h / 2 (0.75 m/s at 20 Hz with the

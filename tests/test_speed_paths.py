@@ -132,6 +132,20 @@ def test_cli_compile_cache_written_and_opt_out(tmp_path, monkeypatch):
     assert cli.compile_cache_dir() == str(tmp_path / "xdg" / "jaxguide" / "jax")
 
 
+def test_cli_cache_setting_is_not_taken_for_the_users_own(tmp_path):
+    """Before JAX is imported the CLI sets the cache through JAX_COMPILATION_CACHE_DIR; a second
+    command in the same process must still see it as the CLI's, not as the user's own (which
+    would turn the cache off)."""
+    code = ("import os, sys; from jaxguide import cli; "
+            "os.environ.pop('JAX_COMPILATION_CACHE_DIR', None); "
+            f"os.environ['JAXGUIDE_COMPILE_CACHE'] = {str(tmp_path)!r}; "
+            "cli._enable_compile_cache(); "
+            "print('jax' in sys.modules, os.environ['JAX_COMPILATION_CACHE_DIR'], cli.compile_cache_dir()); "
+            "os.environ['JAX_COMPILATION_CACHE_DIR'] = '/elsewhere'; print(cli.compile_cache_dir())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.stdout.split() == ["False", str(tmp_path), str(tmp_path), "None"], r.stdout + r.stderr
+
+
 def test_gpu_script_cpu_dry_run(tmp_path):
     """benchmarks/gpu.sh at tiny sizes on the CPU (no install, no GPU): the table is written."""
     env = dict(os.environ, JAXGUIDE_GPU_DRY_RUN="1", PYTHON=sys.executable,

@@ -380,7 +380,7 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
 
 def certificate(state: dict, target_p, confidence, max_samples, request, study, batches,
                 gains: dict) -> dict:
-    """The certificate's fields (the issue's names first, then the provenance)."""
+    """The certificate's fields (the command's documented names first, then the provenance)."""
     n, k = int(state["n"]), int(state["k"])
     verdict = state["verdict"] if state["verdict"] != "undecided" else "inconclusive"
     lower, upper = bounds(k, n, confidence)

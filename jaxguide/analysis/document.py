@@ -96,8 +96,8 @@ class Doc:
         rows = [[self._cell(r[c], fmt.get(c)) for c in df.columns] for _, r in df.iterrows()]
         return cols, rows
 
-    def write(self, out: Path, fig_dir: Path, fmt: str = "png",
-              dpi: int = DEFAULT_DPI) -> tuple[Path, Path]:
+    def write(self, out: Path, fig_dir: Path, fmt: str = "png", dpi: int = DEFAULT_DPI,
+              figure_helpers: int | None = 0) -> tuple[Path, Path]:
         """``report.md`` (figures in ``fig_dir`` as ``fmt``) and ``report.html`` (embedded:
         PNG or SVG; a PDF figure is embedded as a PNG of the same figure)."""
         fig_dir.mkdir(parents=True, exist_ok=True)
@@ -108,7 +108,7 @@ class Doc:
                 embed[obj.name] = (files[obj.name] if fmt in _MIME else
                                    fig_dir / f"{obj.name}.png")
                 jobs += [(obj.fig, path) for path in dict.fromkeys((files[obj.name], embed[obj.name]))]
-        save_figures(jobs, dpi)
+        save_figures(jobs, dpi, figure_helpers)
         rel = fig_dir.relative_to(out)
         md_path, html_path = out / "report.md", out / "report.html"
         md_path.write_text(self.to_markdown({k: rel / v.name for k, v in files.items()}),

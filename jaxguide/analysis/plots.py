@@ -46,7 +46,7 @@ STYLE = {
     "xtick.labelsize": 10,
     "ytick.labelsize": 10,
 }
-DPI = 150           # saved PNGs (the issue asks for at least 150 dpi)
+DPI = 150           # saved PNGs: print quality for a report (110 dpi looked soft)
 PURSUER = "tab:blue"
 TARGET = "tab:red"
 CHANNELS = (("a_r", r"$a_P^r$", "tab:green"), ("a_gamma", r"$a_P^\gamma$", "tab:blue"),
@@ -64,15 +64,20 @@ def _styled(fn):
     return wrapper
 
 
+def _num(x) -> np.ndarray:
+    """Float array with ±Inf → NaN (bools become 0/1)."""
+    v = np.asarray(x, dtype=float)
+    return np.where(np.isfinite(v), v, np.nan)
+
+
 def _col(df, name) -> np.ndarray:
     """A column as float64 with ±Inf turned into NaN."""
-    v = np.asarray(df[name], dtype=float)
-    return np.where(np.isfinite(v), v, np.nan)
+    return _num(df[name])
 
 
 def save_figure(fig: Figure, path, dpi: int = DPI, tight: bool | None = None):
     """The one way a figure is written (simulate, rerun, report, sensitivity, map): the format
-    from path's suffix (png at ``dpi``, at least 150; svg; pdf).  ``tight`` crops the margins
+    from path's suffix (png at ``dpi``, default :data:`DPI`; svg; pdf).  ``tight`` crops the margins
     to the drawn artists, at the cost of a second full draw; by default only a figure without
     a layout engine is cropped (a constrained layout already fills its figure)."""
     if tight is None:
@@ -86,31 +91,36 @@ MIN_FIGURES_PER_HELPER = 6
 
 
 def save_figures(jobs: Sequence[tuple[Figure, object]], dpi: int = DPI,
-                 helpers: int | None = None) -> None:
-    """Write many figures (``(figure, path)`` pairs, :func:`save_figure` each), sharing the work
-    with helper processes on a machine with more than one core.
+                 helpers: int | None = 0) -> int:
+    """Write many figures (``(figure, path)`` pairs, :func:`save_figure` each), optionally
+    sharing the work with helper processes.
 
     Drawing dominates a report's figures (27 of about 0.2 s each for the main job) and holds
-    the GIL, so threads would not help: each figure is pickled and queued for ``helpers``
-    fresh (spawned, not forked: the caller may run JAX threads) processes, default one per
-    core beyond the first, while this process draws them from the front of the list, taking
-    every one no helper has started yet.  The files are the same bytes either way.
+    the GIL, so threads would not help: with ``helpers`` > 0 (None: one per core available to
+    this process beyond the first) each figure is pickled and queued for that many fresh
+    processes while this process draws them from the front of the list, taking every one no
+    helper has started yet.  The helpers are spawned, not forked (the caller may run JAX
+    threads), so they import the caller's ``__main__`` again: only a ``__main__`` guarded by
+    ``if __name__ == "__main__"`` (the ``jaxguide`` command) should ask for them, which is why
+    the default is 0.  With default rcParams the files are the same bytes either way.
+
+    Returns:
+        How many figures the helpers wrote.
     """
     jobs = list(jobs)
-    n_help = (max(0, (os.cpu_count() or 1) - 1) if helpers is None else int(helpers))
+    n_help = len(os.sched_getaffinity(0)) - 1 if helpers is None else int(helpers)
     n_help = min(n_help, len(jobs) // MIN_FIGURES_PER_HELPER)
-    if n_help < 1:
-        for fig, path in jobs:
-            save_figure(fig, path, dpi)
-        return
-    try:
-        _save_shared(jobs, dpi, n_help)
-    except BrokenProcessPool:   # a helper could not start (e.g. a script read from stdin) or died
-        for fig, path in jobs:
-            save_figure(fig, path, dpi)
+    if n_help >= 1:
+        try:
+            return _save_shared(jobs, dpi, n_help)
+        except BrokenProcessPool:   # a helper could not start (e.g. a script read from stdin)
+            pass                    # or died: draw them all here
+    for fig, path in jobs:
+        save_figure(fig, path, dpi)
+    return 0
 
 
-def _save_shared(jobs: list, dpi: int, n_help: int) -> None:
+def _save_shared(jobs: list, dpi: int, n_help: int) -> int:
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(n_help, mp_context=ctx) as pool:
         # the helpers start from the back of the list, this process from the front
@@ -119,9 +129,10 @@ def _save_shared(jobs: list, dpi: int, n_help: int) -> None:
         for i, (fig, path) in enumerate(jobs):
             if futures[i].cancel():     # not started by a helper: draw it here
                 save_figure(fig, path, dpi)
-        for fut in futures.values():
-            if not fut.cancelled():
-                fut.result()
+        helped = [fut for fut in futures.values() if not fut.cancelled()]
+        for fut in helped:
+            fut.result()
+    return len(helped)
 
 
 def _save_pickled(blob: bytes, path, dpi: int) -> None:

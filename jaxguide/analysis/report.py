@@ -69,16 +69,17 @@ from tqdm import tqdm
 
 from jaxguide.analysis import report_map, report_render, report_sensitivity, stats
 from jaxguide.analysis.report_summary import compute_summary
+from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.sim import jsonio
 from jaxguide.study.rundir import load_run
 
 
 def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
                  confidence: float = stats.DEFAULT_CONFIDENCE, target_p: float = 1e-3,
-                 conv_samples: int = 8, conv_tol: float = 0.1, holdout_cells: int = 3,
+                 conv_samples: int = 8, conv_tol: float = SETTLE_BAND, holdout_cells: int = 3,
                  holdout_seed: int | None = None, rerun: bool = True,
                  sensitivities: bool = True, fig_format: str = "png",
-                 progress=print) -> dict:
+                 figure_helpers: int | None = 0, progress=print) -> dict:
     """Write ``report.html``, ``report.md`` (+ ``figures/``) and ``summary.json``.
 
     Args:
@@ -99,6 +100,9 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
             differences) of one engagement of the top recommended cell, over
             min(tf, 20 s); a failure there leaves a note, the report is still written.
         fig_format: format of the figures in ``figures/``: png (150 dpi), svg or pdf.
+        figure_helpers: processes that share the drawing of the figures
+            (:func:`jaxguide.analysis.plots.save_figures`; None: one per core beyond the
+            first; the ``jaxguide`` command's choice, default 0 for library callers).
         progress: a callable for progress lines (None: silent; :func:`phase_progress`:
             one tqdm bar per phase).
 
@@ -126,7 +130,7 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
         result["sensitivity"] = report_sensitivity.sensitivity_summary(run.dir)
     result["report_wall_s"] = round(time.perf_counter() - t_start, 3)
     report_render.footer(doc, result["report_wall_s"])
-    md, htm = doc.write(out, out / "figures", fig_format)
+    md, htm = doc.write(out, out / "figures", fig_format, figure_helpers=figure_helpers)
     (out / "summary.json").write_text(jsonio.dumps(result, indent=2) + "\n")
     result["files"] = dict(html=str(htm), md=str(md), json=str(out / "summary.json"))
     (progress.done if isinstance(progress, PhaseBars) else say)(

@@ -32,7 +32,7 @@ from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxguide.analysis.plots import _styled, save_figure
+from jaxguide.analysis.plots import _finish, _num, _styled
 
 # -------------------------------------------------------------- labels and units
 
@@ -109,18 +109,6 @@ def fmt_value(v) -> str:
     if not math.isfinite(f):
         return "—" if math.isnan(f) else ("∞" if f > 0 else "−∞")
     return f"{f:.3g}"
-
-
-def _finish(fig: Figure, path) -> Figure:
-    if path is not None:
-        save_figure(fig, path)
-    return fig
-
-
-def _num(x) -> np.ndarray:
-    """Float array with ±Inf → NaN (bools become 0/1)."""
-    v = np.asarray(x, dtype=float)
-    return np.where(np.isfinite(v), v, np.nan)
 
 
 def _empty(ax, msg: str, path=None) -> Figure:

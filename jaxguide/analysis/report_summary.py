@@ -468,7 +468,7 @@ def _guarded(what: str, say, fn, *args):
 
 def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
                     confidence: float = stats.DEFAULT_CONFIDENCE, target_p: float = 1e-3,
-                    conv_samples: int = 8, conv_tol: float = 0.1, holdout_cells: int = 3,
+                    conv_samples: int = 8, conv_tol: float = SETTLE_BAND, holdout_cells: int = 3,
                     holdout_seed: int | None = None, rerun: bool = True,
                     sensitivities: bool = True,
                     say: Callable[[str], None] = lambda *_: None) -> ReportSummary:

@@ -33,7 +33,7 @@ import pandas as pd
 from jaxguide.analysis.rerun import write_engagement_dir
 from jaxguide.model.disturbances import DISTURBANCE_PRESETS
 from jaxguide.model.metrics import METRIC_NAMES
-from jaxguide.model.names import INTEGRATORS, LAWS
+from jaxguide.model.names import LAWS
 from jaxguide.model.params import EngagementParams, Gains, Limits, SimConfig
 from jaxguide.model.plants import resolve_plant
 from jaxguide.model.scenarios import SCENARIOS, paper_scenario

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis.cells import axis_name
-from jaxguide.model.metrics import METRIC_NAMES
+from jaxguide.model.metrics import METRIC_NAMES, SETTLE_BAND
 from jaxguide.model.params import SimConfig
 from jaxguide.sim import simulate as integrate
 from jaxguide.sim import trajectory
@@ -111,7 +111,8 @@ def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_
     return pd.concat(mparts), trajs
 
 
-def convergence_time(traj: pd.DataFrame, a: float, b: float, tol_frac: float = 0.1) -> float:
+def convergence_time(traj: pd.DataFrame, a: float, b: float,
+                     tol_frac: float = SETTLE_BAND) -> float:
     """First time after which |ε| ≤ tol_frac · min(a, b) for the rest of the run (∞ if never;
     NaN samples count as outside the band)."""
     t = traj["t"].to_numpy(dtype=float)
@@ -166,8 +167,9 @@ def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.Data
     """Fresh samples of several grid cells (the study pinned to each), run in memory as one plan.
 
     ``cells``: one ``axis_values`` dict (:func:`pin_study`) per cell.  The
-    pinned tables are stacked into one plan (engagement ids renumbered
-    0..len(cells)·n − 1, so each cell gets its own random inputs) and run in
+    pinned tables are stacked into one plan per simulator configuration (one
+    for a study whose cells all draw random inputs or none; engagement ids
+    renumbered 0, 1, …, so each cell gets its own random inputs) and run in
     balanced chunks no larger than the study's or :data:`HOLDOUT_CHUNK`
     (:func:`balanced_chunk`), so little is padded; the results do not depend
     on the chunk.
@@ -178,10 +180,15 @@ def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.Data
     if not cells:
         return []
     plans = [expand(load_study(pin_study(run.study, vals, n, seed))) for vals in cells]
-    if any(p.config != plans[0].config for p in plans):
-        raise ValueError("hold-out: the pinned cells need different simulator settings")
-    table = pd.concat([p.table for p in plans], ignore_index=True)
-    table["id"] = np.arange(len(table), dtype=np.int64)
-    results = run_plan(dataclasses.replace(plans[0], table=table), out=None,
-                       chunk=balanced_chunk(len(table), max(plans[0].study.chunk, HOLDOUT_CHUNK)))
-    return [results.iloc[i * n:(i + 1) * n] for i in range(len(cells))]
+    by_config: dict = {}    # cells whose simulator settings differ (random inputs) run apart
+    for i, p in enumerate(plans):
+        by_config.setdefault(p.config, []).append(i)
+    out: list = [None] * len(plans)
+    for idx in by_config.values():
+        table = pd.concat([plans[i].table for i in idx], ignore_index=True)
+        table["id"] = np.arange(len(table), dtype=np.int64)
+        chunk = balanced_chunk(len(table), max(plans[idx[0]].study.chunk, HOLDOUT_CHUNK))
+        results = run_plan(dataclasses.replace(plans[idx[0]], table=table), out=None, chunk=chunk)
+        for j, i in enumerate(idx):
+            out[i] = results.iloc[j * n:(j + 1) * n]
+    return out

@@ -28,12 +28,17 @@ COMMAND_MODULES = ("jaxguide.cli.simulate", "jaxguide.cli.reproduce", "jaxguide.
                    "jaxguide.cli.map")
 
 
+#: Environment variables this process's commands set (name -> value), so a later command in
+#: the same process does not take them for the user's own.
+_SET_HERE: dict[str, str] = {}
+
+
 def _jax_option(name: str, value) -> None:
     """Set a JAX option for this command without importing JAX: if JAX is not imported yet
     (the command checks its arguments first, so a bad value never imports it), as the
     environment variable JAX reads when it is imported; else through jax.config."""
     if "jax" not in sys.modules:
-        os.environ[name.upper()] = "1" if value is True else str(value)
+        _SET_HERE[name.upper()] = os.environ[name.upper()] = "1" if value is True else str(value)
         return
     import jax  # lazy: already imported (an in-process second command), costs nothing
 
@@ -58,7 +63,9 @@ def compile_cache_dir() -> str | None:
     A ``JAX_COMPILATION_CACHE_DIR`` of the user's own wins (JAX reads it itself).
     """
     v = os.environ.get("JAXGUIDE_COMPILE_CACHE", "").strip()
-    if v.lower() in ("0", "off", "no", "false") or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    users = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if v.lower() in ("0", "off", "no", "false") or (
+            users and users != _SET_HERE.get("JAX_COMPILATION_CACHE_DIR")):
         return None
     if v:
         return v

@@ -20,7 +20,7 @@ def cmd_report(args) -> int:
     conv = checks.check_min("--conv-samples", args.conv_samples, 0)
     checks.check_probability("--confidence", args.confidence)
     checks.check_probability("--target-p", args.target_p)
-    if not (args.conv_tol > 0) or math.isinf(args.conv_tol):
+    if args.conv_tol is not None and (not (args.conv_tol > 0) or math.isinf(args.conv_tol)):
         raise checks.out_of_range("--conv-tol", f"{args.conv_tol:g}", "> 0, finite")
     cells = checks.check_int("--holdout-cells", args.holdout_cells, 1)
     if args.holdout_seed is not None:
@@ -30,11 +30,12 @@ def cmd_report(args) -> int:
 
     summary = report.build_report(run_dir, args.out, worst=worst, holdout=holdout,
                                   confidence=args.confidence, target_p=args.target_p,
-                                  conv_samples=conv, conv_tol=args.conv_tol,
+                                  conv_samples=conv,
+                                  **({} if args.conv_tol is None else {"conv_tol": args.conv_tol}),
                                   holdout_cells=cells,
                                   holdout_seed=args.holdout_seed, rerun=not args.no_rerun,
                                   sensitivities=not args.no_sensitivities,
-                                  fig_format=args.format,
+                                  fig_format=args.format, figure_helpers=None,
                                   progress=None if args.quiet else report.phase_progress())
     o = summary["overall"]
     print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
@@ -69,11 +70,11 @@ def register(subparsers) -> None:
                    help="violation probability to certify with zero failures (default 1e-3)")
     p.add_argument("--conv-samples", type=int, default=8, metavar="M",
                    help="engagements per cell re-simulated for the convergence time when "
-                        "--conv-tol is not the streamed band 0.1 (then every engagement's "
-                        "t_settle is used); default 8; 0 = leave it out")
-    p.add_argument("--conv-tol", type=float, default=0.1, metavar="F",
+                        "--conv-tol is given and is not t_settle's band (else every "
+                        "engagement's t_settle is used); default 8; 0 = leave it out")
+    p.add_argument("--conv-tol", type=float, default=None, metavar="F",
                    help="settling band of the convergence time, fraction of min(a, b) "
-                        "(default 0.1)")
+                        "(default: the band of the streamed metric t_settle, 0.1)")
     p.add_argument("--no-rerun", action="store_true",
                    help="no re-simulation (no trajectories, no convergence time)")
     p.add_argument("--no-sensitivities", action="store_true",
