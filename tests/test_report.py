@@ -38,7 +38,9 @@ from jaxguide.analysis.report_summary import compute_summary
 from jaxguide.analysis.steady_state import reaching_time_estimate
 from jaxguide.model import metrics
 from jaxguide.sim import jsonio
+from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import load_run
+from jaxguide.study.table import expand
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -546,3 +548,38 @@ def test_hold_out_chunks_are_balanced(n, cap):
     n_chunks = -(-n // chunk)
     assert n_chunks == -(-n // cap) and chunk % (LANES * n_dev) == 0
     assert n_chunks * chunk - n < n_chunks * LANES * n_dev
+
+
+MIXED_RANDOM_STUDY = """\
+name = "mixed_random"
+seed = 3
+samples = 4
+chunk = 16
+[sim]
+tf = 0.5
+dt = 0.01
+[base]
+scenario = "MT"
+[disturbance]
+rand_amp = [0.0, 0.3, 0.3]
+[grid]
+"disturbance.rand_amp_scale" = [0.0, 1.0]
+"""
+
+
+def test_hold_out_runs_cells_of_different_simulator_settings_apart(tmp_path):
+    """A grid axis that switches random inputs off in one cell gives its pinned study another
+    SimConfig: the hold-out runs such cells as separate plans (each as if held out alone)
+    instead of failing."""
+    study = tmp_path / "mixed.toml"
+    study.write_text(MIXED_RANDOM_STUDY)
+    assert cli.main(["sweep", str(study), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    run = load_run(tmp_path / "run")
+    cells = [{c: float(run.df.loc[run.df["cell"] == k, c].iloc[0]) for c in run.axes} for k in (0, 1)]
+    configs = [expand(load_study(resimulate.pin_study(run.study, c, 4, 9))).config for c in cells]
+    assert [c.random_inputs for c in configs] == [False, True]
+    together = resimulate.holdout_runs(run, cells, 4, seed=9)
+    alone = [resimulate.holdout_runs(run, [c], 4, seed=9)[0] for c in cells]
+    for a, b in zip(together, alone):
+        assert len(a) == 4
+        pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True))
