@@ -242,3 +242,14 @@ def test_tune_gains_effort_penalty(x64):
     hist, _ = T.tune_gains(p, c, steps=1, lr=0.05, effort_budget=1e-3)
     assert (hist["objective"] < hist["soft_margin"]).all()
     assert (hist[["K1", "K2"]] > 0).all().all()
+
+
+def test_forward_sensitivities_without_differences_equal_with():
+    """Without the finite-difference check the forward pass drops its 2n extra rows; the
+    derivatives are the same."""
+    with jax.enable_x64(True):
+        p, c = _setup(phi=1.0)
+        full = T.gain_sensitivities(p, c, mode="fwd")
+        bare = T.gain_sensitivities(p, c, mode="fwd", check_fd=False)
+    assert bare["fd"].isna().all()
+    np.testing.assert_allclose(bare["grad"], full["grad"], rtol=1e-9, atol=1e-12)

@@ -124,10 +124,11 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
                               rerun=rerun, sensitivities=sensitivities, say=say)
     doc = report_render.render(summary, say)
     result = summary.as_dict()
-    if report_map.map_summary(run.dir) is not None:   # a run directory written by 'jaxguide map'
-        result["map"] = report_map.map_summary(run.dir)
-    if report_sensitivity.sensitivity_summary(run.dir) is not None:   # 'jaxguide sensitivity'
-        result["sensitivity"] = report_sensitivity.sensitivity_summary(run.dir)
+    # sections of run directories written by 'jaxguide map' and 'jaxguide sensitivity'
+    for key, extra in (("map", report_map.map_summary(run.dir)),
+                       ("sensitivity", report_sensitivity.sensitivity_summary(run.dir))):
+        if extra is not None:
+            result[key] = extra
     result["report_wall_s"] = round(time.perf_counter() - t_start, 3)
     report_render.footer(doc, result["report_wall_s"])
     md, htm = doc.write(out, out / "figures", fig_format, figure_helpers=figure_helpers)

@@ -69,7 +69,7 @@ def gain_sensitivities(params: EngagementParams, config: SimConfig, temperature:
     x0 = {k: base[k] for k in names}
     steps = {k: fd_rel * max(abs(float(x0[k])), 1e-3) for k in names}
     if mode == "fwd":
-        jac, fp, fm = _forward_with_differences(f, x0, steps)
+        jac, fp, fm = _forward_with_differences(f, x0, steps if check_fd else None)
     else:
         jf = jax.jit(f)
         jac = jax.jit(jax.jacrev(f))(x0)
@@ -86,26 +86,32 @@ def gain_sensitivities(params: EngagementParams, config: SimConfig, temperature:
     return pd.DataFrame(rows)
 
 
-def _forward_with_differences(f, x0: dict, steps: dict):
+def _forward_with_differences(f, x0: dict, steps: dict | None):
     """``jacfwd(f)(x0)`` and ``f`` at x0 ± steps[k]·e_k, from one vmapped ``jvp``: f is traced
     (and compiled) once, where ``jacfwd`` plus a jitted ``f`` traced the simulator twice.
 
-    Rows of the batch: x0 with each basis tangent (the Jacobian's columns), then x0 + h_k e_k
-    and x0 − h_k e_k with a zero tangent (the central differences' evaluations).
+    Rows of the batch: x0 with each basis tangent (the Jacobian's columns), then (unless
+    ``steps`` is None) x0 + h_k e_k and x0 − h_k e_k with a zero tangent (the central
+    differences' evaluations).
 
     Returns:
-        ``(jac, f_plus, f_minus)``: ``jac[metric][k]``; ``f_plus[k]``, ``f_minus[k]``: f's dicts.
+        ``(jac, f_plus, f_minus)``: ``jac[metric][k]``; ``f_plus[k]``, ``f_minus[k]``: f's
+        dicts (None without ``steps``).
     """
     names = list(x0)
     n = len(names)
-    sign = np.concatenate([np.zeros(n), np.ones(n), -np.ones(n)])
-    row_of = np.tile(np.arange(n), 3)
+    blocks = 1 if steps is None else 3
+    sign = np.concatenate([np.zeros(n), np.ones(n), -np.ones(n)])[:blocks * n]
+    row_of = np.tile(np.arange(n), blocks)
     dtype = {k: jnp.result_type(x0[k]) for k in names}
-    points = {k: (jnp.asarray(x0[k]) + sign * steps[k] * (row_of == i)).astype(dtype[k])
+    h = steps or dict.fromkeys(names, 0.0)
+    points = {k: (jnp.asarray(x0[k]) + sign * h[k] * (row_of == i)).astype(dtype[k])
               for i, k in enumerate(names)}
-    tangents = {k: jnp.asarray(np.arange(3 * n) == i, dtype[k]) for i, k in enumerate(names)}
+    tangents = {k: jnp.asarray(np.arange(blocks * n) == i, dtype[k]) for i, k in enumerate(names)}
     primal, tangent = jax.jit(jax.vmap(lambda x, t: jax.jvp(f, (x,), (t,))))(points, tangents)
     jac = {met: {k: v[i] for i, k in enumerate(names)} for met, v in tangent.items()}
+    if steps is None:
+        return jac, None, None
     f_plus = {k: {met: v[n + i] for met, v in primal.items()} for i, k in enumerate(names)}
     f_minus = {k: {met: v[2 * n + i] for met, v in primal.items()} for i, k in enumerate(names)}
     return jac, f_plus, f_minus

@@ -225,6 +225,28 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
 
 
+def add_chunk_options(p: argparse.ArgumentParser, chunk_default: str, scheduler: bool = True) -> None:
+    """--chunk, --resume, --devices (and --scheduler) of the commands that compute chunks into a
+    run directory (sweep, sensitivity, map, certify): one wording everywhere."""
+    p.add_argument("--chunk", type=int, default=None,
+                   help=f"engagements per compiled chunk (default: {chunk_default})")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices to split chunks over (default: all local devices; on a CPU "
+                        "one host device per core)")
+    if scheduler:
+        p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="run the chunks on this Dask distributed scheduler's workers "
+                            "(pip install 'jaxguide[dask]')")
+
+
+def check_chunk_options(args) -> None:
+    """The values of :func:`add_chunk_options`' options."""
+    if args.chunk is not None:
+        check_min("--chunk", args.chunk)
+    check_devices("--devices", args.devices)
+
+
 def paper_tf(tf: float | None) -> float:
     """--tf, the paper's 100 s when omitted (the parser's default is None: no JAX at --help)."""
     from jaxguide.model.scenarios import PAPER_TF  # lazy: keeps --help fast (imports JAX)

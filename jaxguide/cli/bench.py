@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 
 from jaxguide.cli import args as checks
+from jaxguide.cli.progress import configure_devices
+from jaxguide.sim.errors import check_memory
 
 
 def register(subparsers) -> None:
@@ -47,15 +49,12 @@ def run(args) -> int:
     checks.check_min("--chunk", args.chunk)
     checks.check_min("--repeats", args.repeats)
     checks.check_devices("--devices", args.devices)
-    from jaxguide.sim.errors import check_memory  # lazy: keeps --help fast (JAX-free)
-
     check_memory("--batch", args.batch * BYTES_PER_ENGAGEMENT * (2 if args.x64 else 1),
                  f"a batch of {args.batch} engagements",
                  "a batch that fits in memory (about 2 KiB per engagement)")
+    configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.sim import workload as bench  # lazy: keeps --help and argument errors fast
-
-    bench.configure_cpu_devices(args.devices)  # no effect once the backend is up
-    from jaxguide.study.chunks import ChunkRunner  # lazy: after configure_cpu_devices (JAX's backend)
+    from jaxguide.study.chunks import ChunkRunner  # lazy: keeps --help fast (imports JAX)
 
     runner = ChunkRunner(bench.workload_config(n_steps, args.dt), seed=0, devices=args.devices)
     res = bench.measure(runner, args.batch, args.chunk, n_steps, args.dt, repeats=args.repeats)

@@ -52,7 +52,7 @@ def cmd_certify(args) -> int:
     checks.check_min("--batch", args.batch)
     if args.seed is not None:
         checks.check_seed("--seed", args.seed)
-    checks.check_devices("--devices", args.devices)
+    checks.check_chunk_options(args)
     checks.check_study("STUDY", args.study)
     checks.check_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
@@ -86,7 +86,5 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the batches (default: the study's; batches are always fresh draws)")
     p.add_argument("--out", required=True, help="certification directory")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted certification")
-    p.add_argument("--chunk", type=int, default=None, help="engagements per compiled chunk")
-    p.add_argument("--devices", type=int, default=None, help="devices to split chunks over")
+    checks.add_chunk_options(p, "the study's chunk, else 256", scheduler=False)
     p.set_defaults(func=cmd_certify)

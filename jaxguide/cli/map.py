@@ -31,10 +31,9 @@ def _check(args) -> tuple[str, str]:
     for flag in ("coarse", "per_look", "looks"):
         checks.check_min(f"--{flag.replace('_', '-')}", getattr(args, flag))
     checks.check_int("--depth", args.depth, 0, 8)
-    for flag in ("budget", "chunk"):
-        if getattr(args, flag) is not None:
-            checks.check_min(f"--{flag}", getattr(args, flag))
-    checks.check_devices("--devices", args.devices)
+    if args.budget is not None:
+        checks.check_min("--budget", args.budget)
+    checks.check_chunk_options(args)
     names = tuple(s.strip() for s in args.axes.split(","))
     if len(names) != 2 or not all(names):
         raise checks.input_error(f"--axes: expected two grid axes like K1,K2, got {args.axes!r}")
@@ -88,16 +87,9 @@ def register(subparsers) -> None:
                    help="engagements a cell gets per look (default 100: enough for a cell "
                         "without failure to be safe at P = 0.05 after one look)")
     p.add_argument("--looks", type=int, default=4, help="most looks per cell (default 4)")
-    p.add_argument("--chunk", type=int, default=None,
-                   help="engagements per compiled chunk (default 4 x per-look)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted map in --out")
     p.add_argument("--dense", action="store_true",
                    help="the dense baseline: every final cell with looks x per-look engagements")
     p.add_argument("--compare", default=None, metavar="DENSE_DIR",
                    help="after the map, compare its verdicts with a --dense run's")
-    p.add_argument("--devices", type=int, default=None,
-                   help="devices to split chunks over (default: one per core)")
-    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                   help="run each round's chunks on this Dask distributed scheduler's workers "
-                        "(pip install 'jaxguide[dask]')")
+    checks.add_chunk_options(p, "4 x per-look")
     p.set_defaults(func=cmd_map)

@@ -33,12 +33,11 @@ def _print_top(table) -> None:
 
 
 def cmd_sensitivity(args) -> int:
-    for flag in ("chunk", "samples"):
-        if getattr(args, flag) is not None:
-            checks.check_min(f"--{flag}", getattr(args, flag), 2 if flag == "samples" else 1)
+    if args.samples is not None:
+        checks.check_min("--samples", args.samples, 2)
     checks.check_int("--bootstrap", args.bootstrap, 0)
     checks.check_probability("--confidence", args.confidence)
-    checks.check_devices("--devices", args.devices)
+    checks.check_chunk_options(args)
     checks.check_study("STUDY", args.study)
     checks.check_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
@@ -70,9 +69,5 @@ def register(subparsers) -> None:
                    help="bootstrap replicates of the confidence half-widths (default 500)")
     p.add_argument("--confidence", type=float, default=0.95,
                    help="level of the bootstrap half-widths (default 0.95)")
-    p.add_argument("--chunk", type=int, default=None, help="engagements per compiled chunk")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    p.add_argument("--devices", type=int, default=None, help="devices to split chunks over")
-    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                   help="run the chunks on this Dask distributed scheduler's workers")
+    checks.add_chunk_options(p, "the study's chunk, else 256")
     p.set_defaults(func=cmd_sensitivity)

@@ -24,10 +24,9 @@ from jaxguide.cli.progress import SweepBar, configure_devices
 
 
 def cmd_sweep(args) -> int:
-    for flag in ("chunk", "samples"):
-        if getattr(args, flag) is not None:
-            checks.check_min(f"--{flag}", getattr(args, flag))
-    checks.check_devices("--devices", args.devices)
+    if args.samples is not None:
+        checks.check_min("--samples", args.samples)
+    checks.check_chunk_options(args)
     checks.check_study("STUDY", args.study)
     checks.check_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
@@ -44,7 +43,7 @@ def cmd_sweep(args) -> int:
     t0 = time.perf_counter()
     df = runner.run_plan(plan, out=args.out, chunk=args.chunk, resume=args.resume,
                         progress=None if args.quiet else SweepBar(), devices=args.devices,
-                        scheduler=getattr(args, "scheduler", None))
+                        scheduler=args.scheduler)
     wall = time.perf_counter() - t0
     run = df.attrs.get("run", {})
     print(runner.format_summary(runner.summarize(df)))
@@ -61,16 +60,8 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n\n")[1])
     p.add_argument("study", help="study TOML file (see studies/)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory (created)")
-    p.add_argument("--chunk", type=int, default=None,
-                   help="engagements per compiled chunk (default: the study's chunk, else 256)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--samples", type=int, default=None, help="override samples per grid cell (default: the study's samples)")
-    p.add_argument("--devices", type=int, default=None,
-                   help="devices to split chunks over (default: all local devices; on a CPU "
-                        "one host device per core)")
-    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                   help="run the chunks on this Dask distributed scheduler's workers "
-                        "(pip install 'jaxguide[dask]')")
+    checks.add_chunk_options(p, "the study's chunk, else 256")
     p.add_argument("--x64", action="store_true", help="float64 (set before JAX starts)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress bar or header on stderr (the summary is still printed)")

@@ -42,17 +42,6 @@ BODY_AMAX = (0.2, 1.0, 1.0)
 BODY_HOLD = 1.0
 
 
-def configure_cpu_devices(n: int | None = None) -> None:
-    """Ask for ``n`` host devices (default: one per core); must run before JAX starts its backend."""
-    n = int(n or os.cpu_count() or 1)
-    try:
-        jax.config.update("jax_num_cpu_devices", n)
-    except Exception:  # older JAX or backend already up: fall back to the XLA flag
-        flag = f"--xla_force_host_platform_device_count={n}"
-        if flag not in os.environ.get("XLA_FLAGS", ""):
-            os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
-
-
 def workload_params(random_maneuver: bool = True) -> EngagementParams:
     """One engagement of the benchmark family (float dtype = JAX's default at call time)."""
     p = paper_scenario("CVT")
