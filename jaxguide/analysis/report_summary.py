@@ -2,8 +2,8 @@
 
 :func:`compute_summary` loads nothing itself (it takes a
 :class:`jaxguide.study.rundir.Run`), re-simulates what the report needs
-(convergence times, the worst engagements, the sensitivities' engagement, the
-hold-out samples) and returns a :class:`ReportSummary`; its :meth:`~ReportSummary.as_dict`
+(the worst engagements, the sensitivities' engagement, the hold-out samples, and
+convergence times only where the streamed ``t_settle`` does not answer) and returns a :class:`ReportSummary`; its :meth:`~ReportSummary.as_dict`
 is ``summary.json`` (with DataFrames where the file holds tables).
 :mod:`jaxguide.analysis.report_render` turns it into the document.
 
@@ -128,7 +128,7 @@ class ReportSummary:
     """Every number of the report (and the tables and trajectories its figures show)."""
 
     run: Run
-    df: pd.DataFrame            # the results, with t_conv where re-simulated
+    df: pd.DataFrame            # the results, with t_conv where known (streamed or re-simulated)
     confidence: float
     target_p: float
     conv_note: str

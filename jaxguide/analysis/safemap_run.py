@@ -190,14 +190,13 @@ class _Chunks:
         self.workers: dict = {}
 
     def _stored(self, j: int, ids: np.ndarray):
-        """Chunk ``j`` from its file if that holds exactly ``ids`` (else None: recompute)."""
-        if not self.rd.chunk(j).exists():
+        """Chunk ``j`` from its file if the run directory vouches for it holding ``ids`` (a
+        round's ids are consecutive: :meth:`RunDir.chunk_problem`'s checksum and id check),
+        else None: recompute."""
+        lo, hi = int(ids[0]), int(ids[-1]) + 1
+        if self.rd.chunk_problem(j, lo, hi) is not None:
             return None
-        try:
-            df = pd.read_parquet(self.rd.chunk(j))
-        except Exception:      # any unreadable file is recomputed
-            return None
-        return df if "id" in df and np.array_equal(df["id"].to_numpy(), ids) else None
+        return pd.read_parquet(self.rd.chunk(j))
 
     def run(self, table: pd.DataFrame, blocks) -> pd.DataFrame:
         """The results of a round's ``table`` (its rows ``blocks``), chunk by chunk."""

@@ -119,7 +119,7 @@ def compute_rows_chunk(rows, chunk: int, j: int, x64: bool, isa: str | None):
         from distributed import get_worker   # optional dependency (jaxguide[dask])
 
         addr = get_worker().address
-    except Exception:   # run outside a worker (tests, debugging)
+    except (ImportError, ValueError):   # no distributed, or run outside a worker (tests)
         addr = None
     info = {"worker": addr, "host": platform.node(), "pid": os.getpid(),
             "n_devices": runner.n_devices, "platform": runner.devices[0].platform,
