@@ -299,7 +299,6 @@ report_plots.plot_cell_heatmap(cells, *axes, "margin_worst", label="worst margin
     ("code", '''\
 report_plots.plot_cell_heatmap(cells, *axes, "eps_ss_p95", label=r"95th percentile $\\epsilon_{ss}$ (m)",
                                text="{eps_ss_p95:.2g}\\nvs {ss_bound_printed_med:.2g}",
-                               text_cols=["ss_bound_printed_med"],
                                title="steady-state error (text: vs the printed bound)")'''),
     ("code", '''\
 report_plots.plot_cell_heatmap(cells, *axes, "effort_median", label=r"median $\\int J\\,dt$",

@@ -144,14 +144,14 @@ def test_pdf_figures_are_embedded_as_png(tmp_path):
     """--format pdf: PDFs in figures/ (linked by report.md), the HTML embeds a PNG of each."""
     from matplotlib.figure import Figure
 
-    from jaxguide.analysis.document import Doc
+    from jaxguide.analysis.document import Doc, FigureFiles
 
-    doc = Doc("t")
+    doc = Doc("t", FigureFiles(tmp_path / "figures", "pdf"))
     doc.h(1, "s")
     fig = Figure(figsize=(2, 2))
     fig.subplots().plot([0, 1])
-    doc.figure("f", fig, "cap")
-    md, htm = doc.write(tmp_path, tmp_path / "figures", "pdf")
+    doc.figure("f", "cap", fig)
+    md, htm = doc.write(tmp_path)
     assert (tmp_path / "figures" / "f.pdf").read_bytes().startswith(b"%PDF")
     assert "![cap](figures/f.pdf)" in md.read_text()
     assert 'src="data:image/png;base64,' in htm.read_text()

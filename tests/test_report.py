@@ -32,7 +32,7 @@ from jaxguide.analysis import report_plots
 from jaxguide.analysis import resimulate
 from jaxguide.analysis import stats
 from jaxguide.analysis import tuning
-from jaxguide.analysis.document import Doc
+from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_render import SS_REFS
 from jaxguide.analysis.report_summary import compute_summary
 from jaxguide.analysis.steady_state import reaching_time_estimate
@@ -315,6 +315,25 @@ def test_summary_numbers_without_rendering(run_dir, built):
         assert jsonio.to_jsonable(js[key]) == written[key], key
 
 
+def test_figures_are_drawn_before_the_long_runs_and_once_each(run_dir, tmp_path, monkeypatch):
+    """The report hands every figure to its writer before the gain sensitivities and the
+    hold-out run (so helpers draw them meanwhile), and each file exactly once."""
+    from jaxguide.analysis import plots, report_summary
+
+    written, at_long_runs = [], []
+    real_submit, real_holdout = plots.FigureWriter.submit, report_summary.compute_holdout
+    monkeypatch.setattr(plots.FigureWriter, "submit", lambda self, make, paths, *a, **k: (
+        written.extend(paths), real_submit(self, make, paths, *a, **k)))
+    monkeypatch.setattr(report_summary, "compute_holdout",
+                        lambda *a, **k: (at_long_runs.append(list(written)), real_holdout(*a, **k))[1])
+    summary = report.build_report(run_dir, tmp_path, worst=1, holdout=3, holdout_cells=1,
+                                  conv_samples=0, sensitivities=False, progress=None)
+    assert summary["holdout"]["samples"] == 3 and len(at_long_runs) == 1
+    assert len(written) == len(set(written)) > 5
+    assert at_long_runs[0] == written
+    assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == sorted(p.name for p in written)
+
+
 def test_summary_records_a_failed_resimulation(run_dir, monkeypatch):
     """A run the current code cannot re-simulate (here: a missing input column) leaves a
     note in the convergence-time definition and the worst section; the rest is computed."""
@@ -507,7 +526,7 @@ def test_pin_study():
 
 
 def test_doc_renders_markdown_and_html(tmp_path):
-    doc = Doc("T <x>")
+    doc = Doc("T <x>", FigureFiles(tmp_path / "figures"))
     doc.h(1, "Head")
     doc.p("some `code` and **bold** & <tag>")
     doc.ul(["a", "b"])
@@ -515,8 +534,8 @@ def test_doc_renders_markdown_and_html(tmp_path):
     doc.table(pd.DataFrame(dict(a=[1, 2], b=[0.5, np.nan], c=[-np.inf, 1e-9])))
     fig = Figure(figsize=(2, 2))
     fig.subplots().plot([0, 1])
-    doc.figure("f", fig, "cap")
-    md, htm = doc.write(tmp_path, tmp_path / "figures")
+    doc.figure("f", "cap", fig)
+    md, htm = doc.write(tmp_path)
     m, h = md.read_text(), htm.read_text()
     assert "![cap](figures/f.png)" in m and re.search(r"\| a +\| b +\| c +\|", m) and "−∞" in m
     assert "<code>code</code>" in h and "<b>bold</b>" in h and "&lt;tag&gt;" in h

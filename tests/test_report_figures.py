@@ -3,6 +3,8 @@ format of the file's suffix, without a needless cropping pass."""
 
 from __future__ import annotations
 
+import concurrent.futures
+import functools
 import pathlib
 import re
 
@@ -79,13 +81,181 @@ def test_save_figures_with_a_helper_process_writes_the_same_bytes(tmp_path):
         assert (tmp_path / f"serial_{i}.png").read_bytes() == (tmp_path / f"shared_{i}.png").read_bytes()
 
 
-def test_save_figures_falls_back_when_no_helper_can_start(tmp_path, monkeypatch):
-    """A helper that cannot start (BrokenProcessPool) leaves every figure drawn here."""
-    def broken(*a, **k):
-        raise plots.BrokenProcessPool("no helper")
+def _sine_figure(i: int) -> Figure:
+    return _line_figures(i + 1)[i]
 
-    monkeypatch.setattr(plots, "_save_shared", broken)
+
+def test_figure_recipes_made_by_a_helper_write_the_same_bytes(tmp_path):
+    """A recipe (function and arguments) made and drawn in a helper process writes the bytes
+    this process would; one that cannot be pickled (a lambda) is drawn here."""
+    n = 2 * plots.MIN_FIGURES_PER_HELPER
+    with plots.FigureWriter(helpers=0) as here:
+        for i in range(n):
+            here.submit(_sine_figure, [tmp_path / f"here_{i}.png"], i)
+    with plots.FigureWriter(helpers=1) as shared:
+        for i in range(n):
+            shared.submit(_sine_figure, [tmp_path / f"shared_{i}.png", tmp_path / f"twice_{i}.png"], i)
+        shared.submit(lambda: _sine_figure(0), [tmp_path / "lambda.png"])
+    assert here.helped == 0 and 0 < shared.helped <= n
+    for i in range(n):
+        assert (tmp_path / f"here_{i}.png").read_bytes() == (tmp_path / f"shared_{i}.png").read_bytes()
+        assert (tmp_path / f"twice_{i}.png").read_bytes() == (tmp_path / f"shared_{i}.png").read_bytes()
+    assert (tmp_path / "lambda.png").read_bytes() == (tmp_path / "here_0.png").read_bytes()
+
+
+class _DeadHelpers:
+    """A process pool whose helpers cannot start (submit raises) or die (every task's
+    result raises), as a spawned helper does when the caller's __main__ cannot be re-imported."""
+
+    def __init__(self, *args, at_submit: bool = False, **kwargs):
+        self.at_submit = at_submit
+
+    def submit(self, fn, *args):
+        if self.at_submit:
+            raise plots.BrokenProcessPool("no helper")
+        future = concurrent.futures.Future()
+        future.set_running_or_notify_cancel()
+        future.set_exception(plots.BrokenProcessPool("the helper died"))
+        return future
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+@pytest.mark.parametrize("at_submit", [True, False])
+def test_save_figures_falls_back_when_no_helper_can_start(tmp_path, monkeypatch, at_submit):
+    """A helper that cannot start or dies (BrokenProcessPool) leaves every figure drawn here."""
+    monkeypatch.setattr(plots, "ProcessPoolExecutor",
+                        functools.partial(_DeadHelpers, at_submit=at_submit))
     figs = _line_figures(plots.MIN_FIGURES_PER_HELPER)
     assert plots.save_figures([(f, tmp_path / f"{i}.png") for i, f in enumerate(figs)],
                               helpers=1) == 0
     assert all((tmp_path / f"{i}.png").stat().st_size > 0 for i in range(len(figs)))
+
+
+def _layout_problems(fig) -> list[str]:
+    """What a fixed layout got wrong: drawn artists outside the figure, or two axes (with their
+    ticks, labels, titles and legends) or a figure title overlapping."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    problems = []
+    box, inside = fig.bbox, fig.get_tightbbox(renderer).transformed(fig.dpi_scale_trans)
+    if not (inside.x0 >= box.x0 - 1 and inside.y0 >= box.y0 - 1 and inside.x1 <= box.x1 + 1
+            and inside.y1 <= box.y1 + 1):
+        problems.append(f"drawn outside the figure: {inside} not in {box}")
+    parts = [(f"axes {i}", ax.get_tightbbox(renderer)) for i, ax in enumerate(fig.axes)
+             if ax.get_visible() and ax.has_data() or ax.get_label() == "<colorbar>"]
+    parts += [(t.get_text(), t.get_window_extent(renderer)) for t in fig.texts   # suptitle too
+              if t.get_visible() and t.get_text()]
+    problems += [f"{p} overlaps {q}" for i, (p, a) in enumerate(parts) for q, b in parts[i + 1:]
+                 if a.overlaps(b)]
+    return problems
+
+
+def _cells(nx: int, nz: int = 1) -> pd.DataFrame:
+    """A cell table over K1 (``nx`` values) × K2 (× phi, ``nz`` values) with long tick values."""
+    K1, K2, phi = np.meshgrid(np.geomspace(1.5e-5, 0.0125, nx), [1.0, 2.5, 6.0, 15.0, 40.0],
+                              np.linspace(0, 0.5, nz), indexing="ij")
+    k = np.arange(K1.size) % 7
+    return pd.DataFrame({"cell": range(K1.size), "grid.K1": K1.ravel(), "grid.K2": K2.ravel(),
+                         "grid.phi": phi.ravel(), "k": k, "n": 400, "p_hat": k / 400,
+                         "ci_lo": 0.0, "ci_hi": (k + 3) / 400, "upper": (k + 3) / 400,
+                         "margin_worst": np.linspace(-6.97, 12.5, K1.size),
+                         "eps_ss_p95": np.geomspace(1e-3, 40, K1.size),
+                         "ss_bound_printed_med": 0.3})
+
+
+def _runs(n: int = 2001):
+    t = np.linspace(0.0, 100.0, n)
+    eps = -10.5 * np.exp(-t) * np.sin(3 * t) + 0.1 * np.sin(40 * t)
+    return pd.DataFrame(dict(t=t, eps=eps, v_err=0.7 * np.sin(t), a_r=1e3 * np.exp(-5 * t),
+                             a_gamma=np.sin(50 * t), a_chi=np.cos(50 * t)))
+
+
+def _engagements(n: int = 500) -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    eps_ss = rng.lognormal(-2, 1, n)
+    return pd.DataFrame(dict(eps_min=rng.uniform(-12, 10, n), eps_max=rng.uniform(-0.5, 12, n),
+                             margin_min=rng.uniform(-7, 5, n), eps_ss=eps_ss, a=5.0, b=15.0,
+                             ss_bound_printed=rng.uniform(0.3, 2, n), nonfinite=np.arange(n) < 2,
+                             ss_bound_corrected=np.where(rng.random(n) < 0.4, np.nan, 1.0)))
+
+
+def _map_figure():
+    """The safe-region map of a 4 × 4 grid of cells over two log axes."""
+    from jaxguide.analysis import safemap as sm
+    from jaxguide.analysis.safemap_plot import map_figure
+
+    spec = sm.MapSpec((sm.MapAxis("K1", 1e-3, 1.2e-2, True), sm.MapAxis("K2", 1.0, 40.0, True)),
+                      target_p=0.01, coarse=4, depth=0)
+    u = np.arange(5) / 4
+    x, y = spec.axes[0].from_unit(u), spec.axes[1].from_unit(u)
+    rows = [dict(depth=0, i=i, j=j, cell=4 * i + j, looks=1, n=100, k=k, p_hat=k / 100,
+                 ci_lo=0.0, ci_hi=1.0, method="exact", lo_1=x[i], hi_1=x[i + 1], lo_2=y[j],
+                 hi_2=y[j + 1], verdict=("safe", "undecided", "unsafe")[min(k // 2, 2)])
+            for i in range(4) for j in range(4) for k in [max(0, 6 - i - 2 * j)]]
+    return map_figure(spec, pd.DataFrame(rows), 1600)
+
+
+def _fixed_layout_figures():
+    from jaxguide.analysis import distribution_plots as dp
+    from jaxguide.analysis import report_plots as rp
+
+    two, three = ["grid.K1", "grid.K2"], ["grid.K1", "grid.K2", "grid.phi"]
+    title = "id 4208 (K1 = 0.00015, K2 = 2.5, phi = 0.5)"
+    runs = [(f"id {i} (violated, margin -6.97e+06 m)", _runs()) for i in range(5)]
+    return {
+        "violation_2": lambda: rp.plot_violation_grid(_cells(5), two),
+        "violation_3": lambda: rp.plot_violation_grid(_cells(8, 2), three),
+        "violation_1": lambda: rp.plot_violation_grid(_cells(5).query('`grid.K2` == 1'), ["grid.K1"]),
+        "violation_0": lambda: rp.plot_violation_grid(_cells(1).iloc[:3], []),
+        "heatmap_text": lambda: rp.plot_grid_metric(
+            _cells(5), two, "eps_ss_p95", label=r"95th-percentile $\epsilon_{ss}$ (m)",
+            text="{eps_ss_p95:.2g}\nvs {ss_bound_printed_med:.2g}", title="a title"),
+        "heatmap_log_slices": lambda: rp.plot_grid_metric(
+            _cells(8, 4), three, "eps_ss_p95", label="p95 (m)", scale="log"),
+        "lines": lambda: rp.plot_grid_metric(_cells(5).query('`grid.K2` == 1'), ["grid.K1"], "margin_worst",
+                                             label="worst margin (m)", hline=0.0, hline_label="boundary"),
+        "pareto": lambda: rp.plot_pareto(_cells(5), "upper", "margin_worst", mask=np.arange(25) % 2 == 0,
+                                         x_label="violation probability, one-sided 95 % upper bound (↓)",
+                                         y_label="worst margin min(b − ε, ε + a) over the cell (m, ↑)"),
+        "ecdf": lambda: dp.plot_eps_ecdf(_engagements()),
+        "margin_hist": lambda: dp.plot_margin_hist(_engagements()),
+        "ss_scatter": lambda: dp.plot_ss_scatter(_engagements()),
+        "overlay": lambda: dp.plot_error_overlay(runs, 5.0, 15.0),
+        "errors": lambda: plots.plot_errors(_runs(), (5.0, 15.0), title=title),
+        "controls": lambda: plots.plot_controls(_runs(), title=title),
+        "controls_clip": lambda: plots.plot_controls(_runs(), title=title, yscale="clip"),
+        "safe_region_map": _map_figure,
+    }
+
+
+@pytest.mark.parametrize("name", list(_fixed_layout_figures()))
+def test_fixed_layouts_keep_labels_inside_and_apart(name):
+    """The figures placed by fixed margins (no constrained-layout pass) still fit: nothing is
+    drawn outside the figure and no panel's labels run into another panel or the title."""
+    fig = _fixed_layout_figures()[name]()
+    assert getattr(fig, plots.FIXED_LAYOUT) and fig.get_layout_engine() is None   # one draw, no crop
+    assert _layout_problems(fig) == []
+
+
+def test_trajectory_3d_marks_the_initial_positions_below_its_title():
+    """Circles at the initial positions, squares at the final ones (paper Fig. 3), in the
+    legend; the title above the legend."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    df = _runs(201).assign(x_P=np.linspace(0, 10, 201), y_P=0.0, z_P=1.0, x_T=5.0, y_T=2.0,
+                           z_T=np.linspace(0, 3, 201))
+    fig = plots.plot_trajectory_3d(df, title="id 4208 (K1 = 0.002, K2 = 1)")
+    ax = fig.axes[0]
+    marks = {ln.get_label(): (ln.get_marker(), ln.get_data_3d()) for ln in ax.lines}
+    assert marks["pursuer start"][0] == "o" and marks["target end"][0] == "s"
+    assert np.allclose(np.ravel(marks["pursuer start"][1]), [0, 0, 1])
+    assert np.allclose(np.ravel(marks["target end"][1]), [5, 2, 3])
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    legend = ax.get_legend()
+    assert {t.get_text() for t in legend.get_texts()} >= {"pursuer start", "target start"}
+    assert not ax.title.get_window_extent(renderer).overlaps(legend.get_window_extent(renderer))

@@ -19,8 +19,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from jaxguide.analysis.plots import _styled
-from jaxguide.analysis.report_plots import _empty, _finish, _num
+from jaxguide.analysis.plots import _bound_lines, _empty, _finish, _num, _styled, fixed_figure
 from jaxguide.analysis.stats import ecdf
 
 
@@ -62,8 +61,7 @@ def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = No
     If the bounds differ between engagements (a swept bound) ε_min is shown
     as ε_min/a and ε_max as ε_max/b, with the bounds at −1 and +1.
     """
-    fig = Figure(figsize=(10.5, 4.4), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
+    fig, ((ax1, ax2),) = fixed_figure(10.5, 4.4, 1, 2, top=0.75, wgap=0.6)   # same y: one label
     a, b, normalized = _bounds_of(df, a, b)
     df, dropped = finite_rows(df)
     if not len(df):
@@ -90,11 +88,11 @@ def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = No
             ax.axvline(mark, color=colour, ls="--", lw=1.3,
                        label=f"{mark_name} = {mark:g}" + ("" if normalized else " m"))
         ax.set_xlabel(name + unit)
-        ax.set_ylabel("fraction of engagements ≤ x")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
         ax.legend(loc="best")
         ax.set_title(f"{name}" + (f" ({nbad} non-finite left out)" if nbad else ""))
+    ax1.set_ylabel("fraction of engagements ≤ x")
     fig.suptitle((title or "extremes of the range error ε over each engagement") + _dropped_note(dropped))
     return _finish(fig, path)
 
@@ -103,8 +101,7 @@ def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = No
 def plot_margin_hist(df: pd.DataFrame, bins: int = 40, title: str | None = None,
                      path=None) -> Figure:
     """Histogram of ``margin_min`` = min over time of min(b − ε, ε + a); ≤ 0 is a violation."""
-    fig = Figure(figsize=(7.5, 4.4), layout="constrained")
-    ax = fig.subplots()
+    ax = fixed_figure(7.5, 4.4, bottom=0.65)[1][0, 0]
     df, dropped = finite_rows(df)
     v = _num(df["margin_min"]) if len(df) else np.array([])
     fin = v[np.isfinite(v)]
@@ -126,7 +123,7 @@ def plot_margin_hist(df: pd.DataFrame, bins: int = 40, title: str | None = None,
     ax.set_title((title or "distribution of the worst margin") + _dropped_note(dropped + int(v.size - fin.size)))
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
-    return _finish(fig, path)
+    return _finish(ax.figure, path)
 
 
 @_styled
@@ -141,8 +138,7 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
     marker and counted in the legend.  Non-finite engagements are left out;
     an undefined (NaN) bound leaves the point out of that series.
     """
-    fig = Figure(figsize=(6.8, 6.0), layout="constrained")
-    ax = fig.subplots()
+    ax = fixed_figure(6.8, 6.0, left=0.95, top=0.65)[1][0, 0]
     df, dropped = finite_rows(df)
     present = [(c, lab) for c, lab in bound_cols if c in df]
     if not len(df) or "eps_ss" not in df or not present:
@@ -182,7 +178,7 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
                  + _dropped_note(dropped).strip())
     ax.grid(alpha=0.3, which="both")
     ax.legend(loc="upper left", fontsize=9)
-    return _finish(fig, path)
+    return _finish(ax.figure, path)
 
 
 # -------------------------------------------------------------- worst cases
@@ -196,8 +192,7 @@ def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None
         runs: ``(label, trajectory table)`` pairs (columns ``t, eps``; see
             :func:`jaxguide.sim.trajectory.to_frame`).
     """
-    fig = Figure(figsize=(9.0, 5.0), layout="constrained")
-    ax = fig.subplots()
+    ax = fixed_figure(9.0, 5.0)[1][0, 0]
     if not runs:
         return _empty(ax, "no engagements", path)
     cmap = mpl.colormaps["tab10"]
@@ -208,11 +203,7 @@ def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None
         if np.isfinite(e).any():
             lo_all.append(np.nanmin(e))
             hi_all.append(np.nanmax(e))
-    if b is not None:
-        ax.axhline(b, color="k", ls="--", lw=1.2, label=f"$b$ = {b:g} m")
-    if a is not None:
-        ax.axhline(-a, color="tab:red", ls="--", lw=1.2, label=f"$-a$ = {-a:g} m")
-    ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
+    _bound_lines(ax, a, b)
     if lo_all:
         span = 3.0 * max(a or 0.0, b or 0.0, 1.0)
         lo = max(min(min(lo_all), -(a or 0.0)), -span)
@@ -227,4 +218,4 @@ def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None
     ax.set_title(title or "range error of the worst engagements")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=9, ncols=2)
-    return _finish(fig, path)
+    return _finish(ax.figure, path)

@@ -2,19 +2,19 @@
 written as self-contained HTML (rendered from the autoescaped Jinja2 template
 ``templates/report.html.j2``: images embedded as base64 ``data:`` URIs, inline CSS, no
 scripts) and as Markdown (tables by :meth:`pandas.DataFrame.to_markdown`) with the
-figures beside it.
+figures beside it.  The figures are :class:`FigureFiles`: each drawn once, by name, as
+soon as the document asks for it (by a :class:`jaxguide.analysis.plots.FigureWriter`, so
+helper processes may draw while the caller computes on), and waited for by :meth:`Doc.write`.
 
 Each level-1 heading opens a section; the HTML lists the sections (and their level-2
 headings) in a table of contents, and a section opened with ``collapsed=True`` is a
 ``<details>`` element.  Text may hold `code` and **bold** spans (rendered in both
-formats).  Table cells are formatted by :meth:`Doc._cell` (or a per-column formatter):
-NaN as '—', ±∞ as '∞' / '−∞', floats with 4 significant digits, booleans as yes / no.
+formats).  Table cells are formatted by :func:`format_cell` (or a per-column formatter).
 """
 
 from __future__ import annotations
 
 import base64
-import dataclasses
 import re
 from pathlib import Path
 
@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from markupsafe import Markup, escape
 
-from jaxguide.analysis.plots import DPI as DEFAULT_DPI, save_figures
+from jaxguide.analysis.plots import DPI, FigureWriter
 
 _MIME = {"png": "image/png", "svg": "image/svg+xml"}
 _LOADER = jinja2.PackageLoader("jaxguide.analysis", "templates")
@@ -31,19 +31,49 @@ _ENV = jinja2.Environment(loader=_LOADER, autoescape=True, trim_blocks=True, lst
 _MD_ENV = jinja2.Environment(loader=_LOADER, autoescape=False, keep_trailing_newline=True)
 
 
-@dataclasses.dataclass
-class _Figure:
-    name: str
-    fig: object
-    caption: str
+class FigureFiles:
+    """A document's figures in ``fig_dir`` as ``fmt`` (png at ``dpi``, svg or pdf), each
+    drawn once per name; the HTML embeds the PNG or SVG (a PDF figure is also written as PNG).
+    ``helpers``: :class:`jaxguide.analysis.plots.FigureWriter`'s."""
+
+    def __init__(self, fig_dir: Path, fmt: str = "png", dpi: int = DPI,
+                 helpers: int | None = 0):
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        self.dir, self.fmt = fig_dir, fmt
+        self.files: dict[str, Path] = {}       # name -> the file report.md links
+        self.embed: dict[str, Path] = {}       # name -> the file report.html embeds
+        self.writer = FigureWriter(dpi, helpers)
+
+    def add(self, name: str, make, *args, **kwargs) -> None:
+        """Write figure ``name``: ``make`` (a Figure, or a function made with the arguments,
+        here or in a helper process, only when the name is new)."""
+        if name in self.files:
+            return
+        self.files[name] = self.dir / f"{name}.{self.fmt}"
+        self.embed[name] = self.files[name] if self.fmt in _MIME else self.dir / f"{name}.png"
+        self.writer.submit(make, dict.fromkeys((self.files[name], self.embed[name])),
+                           *args, **kwargs)
+
+    def close(self) -> None:
+        """Wait until every figure is written."""
+        self.writer.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.writer.__exit__(*exc)
 
 
 class Doc:
-    """A tiny document (verdict, headings, text, tables, code, figures) → HTML and Markdown."""
+    """A tiny document (verdict, headings, text, tables, code, figures) → HTML and Markdown.
 
-    def __init__(self, title: str):
-        self.title = title
-        self.blocks: list[tuple[str, object]] = []
+    Blocks are stored as the templates read them (``kind`` and its fields); text is raw and
+    the HTML template marks it up with the ``inline`` filter (:func:`inline_md`)."""
+
+    def __init__(self, title: str, figures: FigureFiles):
+        self.title, self.figures = title, figures
+        self.blocks: list[dict] = []
         self.verdict: list[str] = []        # the summary box's items (inline markup)
         self.warnings: list[str] = []       # shown in the box, highlighted
         self.verdict_code: list[str] = []   # commands shown in the box
@@ -54,115 +84,64 @@ class Doc:
         self.verdict, self.warnings, self.verdict_code = list(items), list(warnings), list(code)
 
     def h(self, level: int, text: str, collapsed: bool = False):
-        self.blocks.append(("h", (level, text, collapsed)))
+        self.blocks.append(dict(kind="h", level=level, text=text, collapsed=collapsed))
 
     def p(self, text: str):
-        self.blocks.append(("p", text))
+        self.blocks.append(dict(kind="p", text=text))
 
     def ul(self, items):
-        self.blocks.append(("ul", list(items)))
+        self.blocks.append(dict(kind="ul", entries=list(items)))
 
     def code(self, text: str, lang: str = "bash"):
-        self.blocks.append(("code", (text, lang)))
+        self.blocks.append(dict(kind="code", text=text, lang=lang))
 
     def table(self, df: pd.DataFrame, fmt=None):
-        self.blocks.append(("table", (df, fmt or {})))
-
-    def figure(self, name: str, fig, caption: str):
-        self.blocks.append(("fig", _Figure(name, fig, caption)))
-
-    # ---------------- rendering
-    @staticmethod
-    def _cell(v, f=None) -> str:
-        if f is not None:
-            try:
-                return f(v)
-            except (TypeError, ValueError):
-                pass
-        if isinstance(v, (bool, np.bool_)):
-            return "yes" if v else "no"
-        if isinstance(v, (int, np.integer)):
-            return str(int(v))
-        if isinstance(v, (float, np.floating)):
-            if np.isnan(v):
-                return "—"
-            if np.isinf(v):
-                return "∞" if v > 0 else "−∞"
-            return f"{float(v):.4g}"
-        return "—" if v is None else str(v)
-
-    def _table_rows(self, df, fmt):
+        """A table, its cells formatted now (:func:`format_cell`, or ``fmt[column]``)."""
+        fmt = fmt or {}
         cols = [str(c) for c in df.columns]
-        rows = [[self._cell(r[c], fmt.get(c)) for c in df.columns] for _, r in df.iterrows()]
-        return cols, rows
-
-    def write(self, out: Path, fig_dir: Path, fmt: str = "png", dpi: int = DEFAULT_DPI,
-              figure_helpers: int | None = 0) -> tuple[Path, Path]:
-        """``report.md`` (figures in ``fig_dir`` as ``fmt``) and ``report.html`` (embedded:
-        PNG or SVG; a PDF figure is embedded as a PNG of the same figure)."""
-        fig_dir.mkdir(parents=True, exist_ok=True)
-        files, embed, jobs = {}, {}, []
-        for kind, obj in self.blocks:
-            if kind == "fig":
-                files[obj.name] = fig_dir / f"{obj.name}.{fmt}"
-                embed[obj.name] = (files[obj.name] if fmt in _MIME else
-                                   fig_dir / f"{obj.name}.png")
-                jobs += [(obj.fig, path) for path in dict.fromkeys((files[obj.name], embed[obj.name]))]
-        save_figures(jobs, dpi, figure_helpers)
-        rel = fig_dir.relative_to(out)
-        md_path, html_path = out / "report.md", out / "report.html"
-        md_path.write_text(self.to_markdown({k: rel / v.name for k, v in files.items()}),
-                           encoding="utf-8")
-        html_path.write_text(self.to_html(embed), encoding="utf-8")
-        return md_path, html_path
-
-    def _block_dicts(self) -> list[dict]:
-        """The blocks as the templates' dicts: raw text for Markdown, inline markup for HTML."""
-        out = []
-        for kind, obj in self.blocks:
-            if kind == "h":
-                out.append(dict(kind="h", level=obj[0], text=obj[1], collapsed=obj[2]))
-            elif kind == "p":
-                out.append(dict(kind="p", text=obj, html=inline_md(obj)))
-            elif kind == "ul":
-                out.append(dict(kind="ul", entries=obj, html=[inline_md(it) for it in obj]))
-            elif kind == "code":
-                out.append(dict(kind="code", text=obj[0], lang=obj[1]))
-            elif kind == "table":
-                cols, rows = self._table_rows(*obj)
-                md = pd.DataFrame([[v.replace("|", "\\|") for v in r] for r in rows],
-                                  columns=[c.replace("|", "\\|") for c in cols])
-                out.append(dict(kind="table", cols=[inline_md(c) for c in cols],
-                                rows=[[inline_md(v) for v in r] for r in rows],
+        rows = [[format_cell(v, fmt.get(c)) for c, v in zip(df.columns, r)]
+                for r in df.itertuples(index=False)]
+        md = pd.DataFrame([[v.replace("|", "\\|") for v in r] for r in rows],
+                          columns=[c.replace("|", "\\|") for c in cols])
+        self.blocks.append(dict(kind="table", cols=cols, rows=rows,
                                 md=md.to_markdown(index=False, tablefmt="github",
                                                   disable_numparse=True)))
-            elif kind == "fig":
-                out.append(dict(kind="fig", name=obj.name, caption=obj.caption,
-                                html=inline_md(obj.caption)))
-        return out
+
+    def figure(self, name: str, caption: str, make, *args, **kwargs):
+        """Figure ``name`` (:meth:`FigureFiles.add`: ``make`` and its arguments) and its caption."""
+        self.figures.add(name, make, *args, **kwargs)
+        self.blocks.append(dict(kind="fig", name=name, caption=caption))
+
+    def write(self, out: Path) -> tuple[Path, Path]:
+        """``report.md`` (linking the figures) and ``report.html`` (embedding them), once
+        every figure is written."""
+        self.figures.close()
+        md_path, html_path = out / "report.md", out / "report.html"
+        md_path.write_text(self.to_markdown(self.figures.dir.relative_to(out)), encoding="utf-8")
+        html_path.write_text(self.to_html(), encoding="utf-8")
+        return md_path, html_path
 
     def _context(self) -> dict:
         return dict(title=self.title, verdict=self.verdict, warnings=self.warnings,
                     verdict_code=self.verdict_code, footer=self.footer)
 
-    def to_markdown(self, files) -> str:
-        """The Markdown document; ``files``: figure name -> path relative to the document."""
-        blocks = self._block_dicts()
-        for b in blocks:
-            if b["kind"] == "fig":
-                b["file"] = Path(files[b["name"]]).as_posix()
-        return _MD_ENV.get_template("report.md.j2").render(blocks=blocks, **self._context())
+    def to_markdown(self, fig_dir: Path) -> str:
+        """The Markdown document; its figures linked in ``fig_dir`` (relative to it)."""
+        files = {k: (fig_dir / v.name).as_posix() for k, v in self.figures.files.items()}
+        return _MD_ENV.get_template("report.md.j2").render(blocks=self.blocks, files=files,
+                                                           **self._context())
 
-    def to_html(self, embed) -> str:
-        """The HTML page; ``embed``: figure name -> the PNG / SVG file embedded."""
+    def to_html(self) -> str:
+        """The HTML page: the verdict, a table of contents, a ``<section>`` (or collapsed
+        ``<details>``) per level-1 heading; figures embedded as ``data:`` URIs."""
         intro, sections, ids = [], [], set()
-        for b in self._block_dicts():
-            if b["kind"] == "fig":
-                path = embed[b["name"]]
-                data = base64.b64encode(path.read_bytes()).decode("ascii")
-                b["src"] = f"data:{_MIME[path.suffix[1:]]};base64,{data}"
+        for b in self.blocks:
             if b["kind"] == "h":
-                b["id"], b["tag"] = _anchor(b["text"], ids), min(b["level"] + 1, 6)
+                b = dict(b, id=_anchor(b["text"], ids), tag=min(b["level"] + 1, 6))
+            if b["kind"] == "fig":
+                path = self.figures.embed[b["name"]]
+                b = dict(b, src=f"data:{_MIME[path.suffix[1:]]};base64,"
+                                f"{base64.b64encode(path.read_bytes()).decode('ascii')}")
             if b["kind"] == "h" and b["level"] == 1:
                 sections.append(dict(id=b["id"], title=b["text"], collapsed=b["collapsed"],
                                      blocks=[], subs=[]))
@@ -172,11 +151,27 @@ class Doc:
                     sections[-1]["subs"].append((b["id"], b["text"]))
             else:
                 intro.append(b)
-        ctx = self._context()
-        ctx.update(verdict=[inline_md(v) for v in self.verdict],
-                   warnings=[inline_md(w) for w in self.warnings])
-        return _ENV.get_template("report.html.j2").render(
-            intro=intro, sections=sections, **ctx)
+        return _ENV.get_template("report.html.j2").render(intro=intro, sections=sections,
+                                                          **self._context())
+
+
+def format_cell(v, f=None) -> str:
+    """A table cell: ``f(v)`` if given (and it accepts v); else NaN '—', ±∞ '∞' / '−∞',
+    floats with 4 significant digits, booleans yes / no."""
+    if f is not None:
+        try:
+            return f(v)
+        except (TypeError, ValueError):
+            pass
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        if np.isnan(v):
+            return "—"
+        return ("∞" if v > 0 else "−∞") if np.isinf(v) else f"{float(v):.4g}"
+    return "—" if v is None else str(v)
 
 
 def _anchor(text: str, taken: set) -> str:
@@ -200,3 +195,6 @@ def inline_md(text) -> Markup:
             out.append(Markup("").join(Markup("<b>%s</b>") % c if j % 2 else escape(c)
                                        for j, c in enumerate(bold)))
     return Markup("").join(out)
+
+
+_ENV.filters["inline"] = inline_md      # the HTML template marks up text with it

@@ -45,6 +45,7 @@ STYLE = {
     "legend.fontsize": 10,
     "xtick.labelsize": 10,
     "ytick.labelsize": 10,
+    "axes.titley": 1.0,     # titles at a fixed height: placing them measures every axis per draw
 }
 DPI = 150           # saved PNGs: print quality for a report (110 dpi looked soft)
 PURSUER = "tab:blue"
@@ -75,13 +76,18 @@ def _col(df, name) -> np.ndarray:
     return _num(df[name])
 
 
+#: A figure attribute: its layout is final, saving needs no layout or cropping pass.
+FIXED_LAYOUT = "jaxguide_fixed_layout"
+
+
 def save_figure(fig: Figure, path, dpi: int = DPI, tight: bool | None = None):
     """The one way a figure is written (simulate, rerun, report, sensitivity, map): the format
     from path's suffix (png at ``dpi``, default :data:`DPI`; svg; pdf).  ``tight`` crops the margins
-    to the drawn artists, at the cost of a second full draw; by default only a figure without
-    a layout engine is cropped (a constrained layout already fills its figure)."""
+    to the drawn artists, at the cost of a second full draw; by default only a figure with
+    neither a layout engine (a constrained layout already fills its figure) nor a fixed layout
+    (:func:`fixed_figure`) is cropped."""
     if tight is None:
-        tight = fig.get_layout_engine() is None
+        tight = fig.get_layout_engine() is None and not getattr(fig, FIXED_LAYOUT, False)
     fig.savefig(path, dpi=dpi, bbox_inches="tight" if tight else None)
     return path
 
@@ -90,60 +96,158 @@ def save_figure(fig: Figure, path, dpi: int = DPI, tight: bool | None = None):
 MIN_FIGURES_PER_HELPER = 6
 
 
+class FigureWriter:
+    """Writes figures as they are asked for, optionally drawn by helper processes meanwhile.
+
+    Making and drawing dominate a report's figures (27 of about 0.2 s each for the main job)
+    and hold the GIL, so threads would not help.  With ``helpers`` > 0 (None: one per core
+    available to this process beyond the first) that many fresh processes start at once;
+    :meth:`submit` pickles the figure's recipe (its function and arguments) and queues it
+    for them, and returns, so this process computes on while they make and draw it.
+    :meth:`close` (the end of a ``with`` block) draws here every figure no helper has
+    started, from the back of the queue, and waits for the rest.  The helpers are spawned,
+    not forked (the caller may run JAX threads), so they import the caller's ``__main__``
+    again: only a ``__main__`` guarded by ``if __name__ == "__main__"`` (the ``jaxguide``
+    command) should ask for them, which is why the default is 0.  With default rcParams the
+    files are the same bytes either way; a recipe that cannot be pickled, and the figures
+    of a helper that cannot start or dies, are drawn here.
+    """
+
+    def __init__(self, dpi: int = DPI, helpers: int | None = 0):
+        self.dpi, self.helped = dpi, 0
+        self._jobs: list = []           # (recipe, future or None)
+        n = _helper_count(helpers)
+        self._pool = None
+        if n >= 1:
+            self._pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+            for _ in range(n):          # start them now: their start-up overlaps our work
+                self._queue(_warm_up)
+
+    def _queue(self, fn, *args):
+        """A helper's future for ``fn(*args)``, or None (no helpers, or they cannot start)."""
+        if self._pool is None:
+            return None
+        try:
+            return self._pool.submit(fn, *args)
+        except BrokenProcessPool:       # a helper could not start: draw the rest here
+            self._pool.shutdown(wait=False)
+            self._pool = None
+            return None
+
+    def submit(self, make, paths, *args, **kwargs) -> None:
+        """Write the figure ``make(*args, **kwargs)`` (or ``make`` itself, a Figure) to each
+        of ``paths`` (:func:`save_figure`), now or in a helper."""
+        recipe = (make, args, kwargs, tuple(paths))
+        future = None
+        if self._pool is not None:
+            try:
+                future = self._queue(_draw_pickled, pickle.dumps(recipe), self.dpi)
+            except (pickle.PicklingError, AttributeError, TypeError):   # e.g. a lambda
+                future = None
+        self._jobs.append((recipe, future))
+
+    def close(self) -> int:
+        """Write what is left and wait for the helpers; returns how many figures they wrote."""
+        for recipe, future in reversed(self._jobs):
+            if future is None or future.cancel():
+                _draw(recipe, self.dpi)
+        for recipe, future in self._jobs:
+            if future is not None and not future.cancelled():
+                try:
+                    future.result()
+                    self.helped += 1
+                except BrokenProcessPool:   # the helper died: draw it here
+                    _draw(recipe, self.dpi)
+        if self._pool is not None:
+            self._pool.shutdown()
+        self._jobs, self._pool = [], None
+        return self.helped
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        elif self._pool is not None:    # failing: draw nothing more
+            self._pool.shutdown(cancel_futures=True)
+
+
 def save_figures(jobs: Sequence[tuple[Figure, object]], dpi: int = DPI,
                  helpers: int | None = 0) -> int:
-    """Write many figures (``(figure, path)`` pairs, :func:`save_figure` each), optionally
-    sharing the work with helper processes.
-
-    Drawing dominates a report's figures (27 of about 0.2 s each for the main job) and holds
-    the GIL, so threads would not help: with ``helpers`` > 0 (None: one per core available to
-    this process beyond the first) each figure is pickled and queued for that many fresh
-    processes while this process draws them from the front of the list, taking every one no
-    helper has started yet.  The helpers are spawned, not forked (the caller may run JAX
-    threads), so they import the caller's ``__main__`` again: only a ``__main__`` guarded by
-    ``if __name__ == "__main__"`` (the ``jaxguide`` command) should ask for them, which is why
-    the default is 0.  With default rcParams the files are the same bytes either way.
-
-    Returns:
-        How many figures the helpers wrote.
-    """
+    """Write many figures (``(figure, path)`` pairs) with a :class:`FigureWriter`, with no more
+    helpers than one per :data:`MIN_FIGURES_PER_HELPER` figures; returns how many they wrote."""
     jobs = list(jobs)
-    n_help = len(os.sched_getaffinity(0)) - 1 if helpers is None else int(helpers)
-    n_help = min(n_help, len(jobs) // MIN_FIGURES_PER_HELPER)
-    if n_help >= 1:
-        try:
-            return _save_shared(jobs, dpi, n_help)
-        except BrokenProcessPool:   # a helper could not start (e.g. a script read from stdin)
-            pass                    # or died: draw them all here
-    for fig, path in jobs:
+    with FigureWriter(dpi, min(_helper_count(helpers), len(jobs) // MIN_FIGURES_PER_HELPER)) as writer:
+        for fig, path in jobs:
+            writer.submit(fig, [path])
+    return writer.helped
+
+
+def _helper_count(helpers: int | None) -> int:
+    """``helpers``, or for None one per core available to this process beyond the first."""
+    return len(os.sched_getaffinity(0)) - 1 if helpers is None else int(helpers)
+
+
+def _warm_up() -> None:
+    """A helper's first task: calling it imports this module (matplotlib) before the first
+    figure arrives."""
+
+
+def _draw(recipe, dpi: int) -> None:
+    """Make a :class:`FigureWriter` recipe's figure and write it to each of its paths."""
+    make, args, kwargs, paths = recipe
+    fig = make if isinstance(make, Figure) else make(*args, **kwargs)
+    for path in paths:
         save_figure(fig, path, dpi)
-    return 0
 
 
-def _save_shared(jobs: list, dpi: int, n_help: int) -> int:
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(n_help, mp_context=ctx) as pool:
-        # the helpers start from the back of the list, this process from the front
-        futures = {i: pool.submit(_save_pickled, pickle.dumps(fig), path, dpi)
-                   for i, (fig, path) in reversed(list(enumerate(jobs)))}
-        for i, (fig, path) in enumerate(jobs):
-            if futures[i].cancel():     # not started by a helper: draw it here
-                save_figure(fig, path, dpi)
-        helped = [fut for fut in futures.values() if not fut.cancelled()]
-        for fut in helped:
-            fut.result()
-    return len(helped)
-
-
-def _save_pickled(blob: bytes, path, dpi: int) -> None:
-    """:func:`save_figures`' task in a helper process."""
-    save_figure(pickle.loads(blob), path, dpi)
+def _draw_pickled(blob: bytes, dpi: int) -> None:
+    """:class:`FigureWriter`'s task in a helper process."""
+    _draw(pickle.loads(blob), dpi)
 
 
 def _finish(fig: Figure, path) -> Figure:
     if path is not None:
         save_figure(fig, path)
     return fig
+
+
+def _empty(ax, msg: str, path=None) -> Figure:
+    """Write msg in an empty panel; returns its figure (saved if ``path``)."""
+    ax.text(0.5, 0.5, msg, transform=ax.transAxes, ha="center", va="center", fontsize=11,
+            color="0.3", bbox=dict(fc="0.95", ec="0.7"))
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return _finish(ax.figure, path)
+
+
+def fixed_figure(w: float, h: float, nrows: int = 1, ncols: int = 1, *, left: float = 0.85,
+                 right: float = 0.25, bottom: float = 0.6, top: float = 0.4, wgap: float = 0.9,
+                 hgap: float = 0.75, **subplot_kw) -> tuple[Figure, np.ndarray]:
+    """A ``w`` × ``h`` in figure and its ``nrows`` × ``ncols`` axes (a 2D array), placed by
+    margins and gaps in inches that fit the labels these modules draw.
+
+    A constrained layout measures every label again at each draw (about 40 % of the time to
+    draw a report figure); here the geometry is known.  The figure has no layout engine (with
+    one, matplotlib draws it once more before saving) and is marked :data:`FIXED_LAYOUT`:
+    :func:`save_figure` does not crop it.
+    """
+    fig = Figure(figsize=(w, h))
+    setattr(fig, FIXED_LAYOUT, True)
+    aw = (w - left - right - (ncols - 1) * wgap) / ncols
+    ah = (h - bottom - top - (nrows - 1) * hgap) / nrows
+    fig.subplots_adjust(left / w, bottom / h, 1 - right / w, 1 - top / h, wgap / aw, hgap / ah)
+    return fig, fig.subplots(nrows, ncols, squeeze=False, **subplot_kw)
+
+
+def _bound_lines(ax, a: float | None, b: float | None) -> None:
+    """Dashed lines at b and −a (the safe set, m) and a dotted zero."""
+    if b is not None:
+        ax.axhline(b, color="k", ls="--", lw=1.2, label=f"b = {b:g} m")
+    if a is not None:
+        ax.axhline(-a, color="tab:red", ls="--", lw=1.2, label=f"−a = −{a:g} m")
+    ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
 
 
 def _mark_nonfinite(ax, t: np.ndarray, y: np.ndarray) -> None:
@@ -199,11 +303,10 @@ def plot_trajectory_3d(df, title: str | None = None, path=None, ax=None,
         Xf = X[ok]
         lw = 1.0 if who == "pursuer" else 1.8
         ax.plot(Xf[:, 0], Xf[:, 1], Xf[:, 2], color=colour, lw=lw, label=who)
-        if len(Xf):
-            ax.scatter(*Xf[0], color=colour, marker="o", s=60, edgecolor="k", depthshade=False,
-                       label=f"{who} start")
-            ax.scatter(*Xf[-1], color=colour, marker="s", s=40, edgecolor="k", depthshade=False,
-                       label=f"{who} end")
+        for i, marker, ms, where in ((0, "o", 7.7, "start"), (-1, "s", 6.3, "end")):
+            if len(Xf):     # one-point lines: cheaper to draw and to show in the legend than scatter
+                ax.plot(*Xf[i, :, None], color=colour, marker=marker, ms=ms, mec="k", ls="none",
+                        label=f"{who} {where}")
     allX = np.concatenate([P, T])
     allX = allX[np.all(np.isfinite(allX), axis=1)]
     if len(allX):
@@ -218,7 +321,8 @@ def plot_trajectory_3d(df, title: str | None = None, path=None, ax=None,
     ax.set_xlabel("x (m)", labelpad=10)
     ax.set_ylabel("y (m)", labelpad=10)
     ax.set_zlabel("z (m)", labelpad=8)
-    ax.set_title(_title("pursuer and target trajectories", title))
+    # at the top of the axes, above the legend (Axes3D.set_title scales y by 0.92)
+    ax.set_title(_title("pursuer and target trajectories", title), y=1 / 0.92)
     ax.legend(loc="upper left", ncols=2, fontsize=9)
     return _finish(fig, path)
 
@@ -234,36 +338,30 @@ def plot_errors(df, bounds, title: str | None = None, path=None, axes=None) -> F
     """
     a, b = _bounds(bounds)
     if axes is None:
-        fig = Figure(figsize=(8.0, 6.0), layout="constrained")
-        axes = fig.subplots(2, 1, sharex=True)
-    else:
-        fig = axes[0].figure
+        axes = fixed_figure(8.0, 5.6, 2, 1, hgap=0.45, sharex=True)[1][:, 0]
     t, eps, verr = _col(df, "t"), _col(df, "eps"), _col(df, "v_err")
     ax = axes[0]
     ax.plot(t, eps, color=PURSUER, lw=1.2, label=r"$\epsilon = r - r_d$")
-    ax.axhline(b, color="k", ls="--", lw=1.2, label=f"$b$ = {b:g} m")
-    ax.axhline(-a, color="tab:red", ls="--", lw=1.2, label=f"$-a$ = {-a:g} m")
-    ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
+    _bound_lines(ax, a, b)
     fin = eps[np.isfinite(eps)]
     lo = min(-a, fin.min()) if fin.size else -a
     hi = max(b, fin.max()) if fin.size else b
     span = hi - lo
     ax.set_ylim(lo - 0.08 * span, hi + 0.25 * span)  # headroom above b for the legend
-    ax.set_ylabel(r"$\epsilon$ (m)")
+    ax.set_ylabel("ε (m)")
     ax.set_title(_title("range error and its bounds", title))
     ax.legend(loc="upper center", ncols=3)
     _mark_nonfinite(ax, t, eps)
     ax.grid(alpha=0.3)
     ax = axes[1]
-    ax.plot(t, verr, color="tab:green", lw=1.2, label=r"$V_P - V_d$")
+    ax.plot(t, verr, color="tab:green", lw=1.2)    # one line: the y label names it
     ax.axhline(0.0, color="0.6", ls=":", lw=0.8)
     ax.set_ylabel(r"$V_P - V_d$ (m/s)")
     ax.set_xlabel("t (s)")
     _mark_nonfinite(ax, t, verr)
     ax.set_title("speed error")
-    ax.legend(loc="best")
     ax.grid(alpha=0.3)
-    return _finish(fig, path)
+    return _finish(ax.figure, path)
 
 
 def _transient_end(t: np.ndarray, skip: float) -> float:
@@ -316,10 +414,7 @@ def plot_controls(df, title: str | None = None, path=None, axes=None, yscale: st
     if yscale not in ("symlog", "linear", "clip"):
         raise ValueError(f"yscale: unknown {yscale!r}; allowed: symlog, linear, clip")
     if axes is None:
-        fig = Figure(figsize=(8.0, 7.5), layout="constrained")
-        axes = fig.subplots(3, 1, sharex=True)
-    else:
-        fig = axes[0].figure
+        axes = fixed_figure(8.0, 7.5, 3, 1, left=1.0, top=0.65, hgap=0.2, sharex=True)[1][:, 0]
     t = _col(df, "t")
     t_clip = _transient_end(t, skip)
     for ax, (name, label, colour) in zip(axes, CHANNELS):
@@ -354,4 +449,4 @@ def plot_controls(df, title: str | None = None, path=None, axes=None, yscale: st
                   "linear": "linear y-axis",
                   "clip": f"linear y-axis clipped to the range for t ≥ {t_clip:.3g} s"}[yscale]
     axes[0].set_title(_title("guidance commands", title) + f"\n({scale_note})")
-    return _finish(fig, path)
+    return _finish(axes[0].figure, path)

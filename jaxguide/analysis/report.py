@@ -1,61 +1,19 @@
 """Statistical safety report of a sweep run: ``report.html``, ``report.md``, ``summary.json``.
 
-Input: a run directory written by ``jaxguide sweep`` (``study.toml``,
-``meta.json``, ``results.parquet``; :func:`jaxguide.study.rundir.load_run`).
-Output (``--out``, default ``RUN_DIR/report``):
-
-* ``report.html`` — self-contained (PNGs embedded as base64 ``data:`` URIs,
-  inline CSS, no scripts): opens offline;
-* ``report.md`` with the PNGs beside it in ``figures/``;
-* ``summary.json`` — the numbers of the report, machine-readable.
+Input: a run directory written by ``jaxguide sweep`` (:func:`jaxguide.study.rundir.load_run`).
+Output (``--out``, default ``RUN_DIR/report``): ``report.html``, self-contained (figures
+embedded as ``data:`` URIs, inline CSS, no scripts: opens offline); ``report.md`` with the
+figures beside it in ``figures/``; ``summary.json``, the report's numbers.
 
 :func:`build_report` computes the summary
-(:func:`jaxguide.analysis.report_summary.compute_summary`), renders it
-(:func:`jaxguide.analysis.report_render.render`) and writes the files.  What it
-computes:
-
-* **Failure** of an engagement: :func:`jaxguide.model.metrics.failed`, i.e. the
-  range error left the safe set (``violated``) *or* the state became non-finite
-  (``nonfinite``; safety unknown, counted as a failure — conservative).
-  The count of each is reported separately.
-* **Violation probability**, overall and per grid cell
-  (:func:`jaxguide.analysis.cells.cell_table`), with the exact two-sided
-  Clopper–Pearson 95 % interval and the exact one-sided 95 % upper bound; for
-  zero failures also the closed form 1 − 0.05^(1/n) and the rule of three 3/n
-  (:mod:`jaxguide.analysis.stats`).  The overall figure pools engagements of
-  different cells: it is the probability for an engagement drawn uniformly
-  from the study's grid, not a property of any one gain.
-* **Zero-failure sample size** to certify a target probability (default
-  1e-3 at 95 %).
-* **Grid figures** over the two main grid axes (the first two of the study;
-  a third gives one panel per value; more are pooled — the marginal over the
-  rest; one axis gives line plots).
-* **Steady-state bound verdict** (:mod:`jaxguide.analysis.steady_state`):
-  fraction of finite engagements (where the bound is defined; the corrected
-  one is not where |Δ| ≥ K2) in which the printed and the corrected bound
-  hold, and the cells where either fails in some engagement.
-* **Worst engagements** (smallest ``margin_min``; non-finite first), each
-  re-simulated with its trajectory (:mod:`jaxguide.analysis.resimulate`) and
-  plotted, with the exact ``jaxguide rerun`` command.
-* **Gain recommendation**: Pareto set of grid cells over (violation upper
-  bound ↓, worst margin ↑, median effort ↓, convergence time ↓).
-  *Convergence time*: the first time after which |ε| stays below
-  ``conv_tol`` · min(a, b) to the end of the run (∞ if it never settles); a
-  cell is rated by the 90th percentile over its engagements.  At the default
-  ``conv_tol`` (:data:`jaxguide.model.metrics.SETTLE_BAND`) it is the streamed
-  metric ``t_settle`` of every engagement; at another, or for a run written
-  before ``t_settle`` existed, ``conv_samples`` engagements per cell are
-  re-simulated with their trajectory.  *Recommended*: the Pareto
-  cells without any observed failure (else those with the smallest upper
-  bound), ranked by upper bound, convergence time, worst margin, effort.
-  They are chosen on the same samples that rate them (optimistic);
-  ``--holdout N`` re-runs the top recommended cells with N fresh samples (a
-  new seed) and reports those intervals separately.
-* **Gain sensitivities** of one engagement of the top recommended cell
-  (:func:`jaxguide.analysis.tuning.gain_sensitivities`).
-* **What drives failures**, when the run directory holds a sensitivity study
-  (``jaxguide sensitivity``): Sobol indices or Morris effects per output
-  (:mod:`jaxguide.analysis.report_sensitivity`).
+(:func:`jaxguide.analysis.report_summary.compute_summary`: failure = violated or non-finite,
+:func:`jaxguide.model.metrics.failed`; intervals valid for the sampling design,
+:mod:`jaxguide.analysis.intervals`; per-cell aggregation, :mod:`jaxguide.analysis.cells`;
+steady-state verdict, :mod:`jaxguide.analysis.steady_state`; worst engagements, hold-out and
+gain sensitivities re-simulated, :mod:`jaxguide.analysis.resimulate`), renders it
+(:func:`jaxguide.analysis.report_render.render`, which also states every definition in the
+report's own text) and writes the files.  The figures are drawn while the gain sensitivities
+and the hold-out run (:class:`jaxguide.analysis.document.FigureFiles`).
 """
 
 from __future__ import annotations
@@ -68,6 +26,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from jaxguide.analysis import report_map, report_render, report_sensitivity, stats
+from jaxguide.analysis.document import FigureFiles
 from jaxguide.analysis.report_summary import compute_summary
 from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.sim import jsonio
@@ -100,8 +59,8 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
             differences) of one engagement of the top recommended cell, over
             min(tf, 20 s); a failure there leaves a note, the report is still written.
         fig_format: format of the figures in ``figures/``: png (150 dpi), svg or pdf.
-        figure_helpers: processes that share the drawing of the figures
-            (:func:`jaxguide.analysis.plots.save_figures`; None: one per core beyond the
+        figure_helpers: processes that draw the figures while the gain sensitivities and
+            the hold-out run (:class:`jaxguide.analysis.plots.FigureWriter`; None: one per core beyond the
             first; the ``jaxguide`` command's choice, default 0 for library callers).
         progress: a callable for progress lines (None: silent; :func:`phase_progress`:
             one tqdm bar per phase).
@@ -118,20 +77,28 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
     run = load_run(run_dir)
     out = Path(out) if out is not None else run.dir / "report"
     out.mkdir(parents=True, exist_ok=True)
-    summary = compute_summary(run, worst, holdout, confidence=confidence, target_p=target_p,
-                              conv_samples=conv_samples, conv_tol=conv_tol,
-                              holdout_cells=holdout_cells, holdout_seed=holdout_seed,
-                              rerun=rerun, sensitivities=sensitivities, say=say)
-    doc = report_render.render(summary, say)
-    result = summary.as_dict()
-    # sections of run directories written by 'jaxguide map' and 'jaxguide sensitivity'
-    for key, extra in (("map", report_map.map_summary(run.dir)),
-                       ("sensitivity", report_sensitivity.sensitivity_summary(run.dir))):
-        if extra is not None:
-            result[key] = extra
+    with FigureFiles(out / "figures", fig_format, helpers=figure_helpers) as figures:
+
+        def draw_meanwhile(so_far) -> None:   # the figures need no gain sensitivity or hold-out
+            say("report: figures")
+            report_render.render(so_far, figures)
+
+        summary = compute_summary(run, worst, holdout, confidence=confidence, target_p=target_p,
+                                  conv_samples=conv_samples, conv_tol=conv_tol,
+                                  holdout_cells=holdout_cells, holdout_seed=holdout_seed,
+                                  rerun=rerun, sensitivities=sensitivities, say=say,
+                                  before_long_runs=draw_meanwhile)
+        doc = report_render.render(summary, figures)
+        say("report: writing (the last figures)")
+        result = summary.as_dict()
+        # sections of run directories written by 'jaxguide map' and 'jaxguide sensitivity'
+        for key, extra in (("map", report_map.map_summary(run.dir)),
+                           ("sensitivity", report_sensitivity.sensitivity_summary(run.dir))):
+            if extra is not None:
+                result[key] = extra
     result["report_wall_s"] = round(time.perf_counter() - t_start, 3)
     report_render.footer(doc, result["report_wall_s"])
-    md, htm = doc.write(out, out / "figures", fig_format, figure_helpers=figure_helpers)
+    md, htm = doc.write(out)
     (out / "summary.json").write_text(jsonio.dumps(result, indent=2) + "\n")
     result["files"] = dict(html=str(htm), md=str(md), json=str(out / "summary.json"))
     (progress.done if isinstance(progress, PhaseBars) else say)(

@@ -59,9 +59,9 @@ def section(doc: Doc, run_dir) -> None:
           f"{info['engagements']} engagements in {info['rounds']} rounds (stopped at the "
           f"{info['stop']}).  A cell's engagements all use its centre's gains.")
     doc.p(_error_text(spec, info))
-    doc.figure("safe_region_map", safemap_plot.map_figure(spec, cells, info["engagements"]),
-               f"Cells coloured by verdict against P = {spec.target_p:g}; black: the estimated "
-               "boundary p̂ = P.")
+    doc.figure("safe_region_map", f"Cells coloured by verdict against P = {spec.target_p:g}; "
+               "black: the estimated boundary p̂ = P.", safemap_plot.map_figure, spec, cells,
+               info["engagements"])
     by_depth = cells.groupby(["depth", "verdict"]).size().unstack(fill_value=0)
     doc.table(by_depth.reset_index())
     und = cells[cells["verdict"] == "undecided"]

@@ -32,7 +32,7 @@ from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxguide.analysis.plots import _finish, _num, _styled
+from jaxguide.analysis.plots import _empty, _finish, _num, _styled, fixed_figure
 
 # -------------------------------------------------------------- labels and units
 
@@ -111,15 +111,6 @@ def fmt_value(v) -> str:
     return f"{f:.3g}"
 
 
-def _empty(ax, msg: str, path=None) -> Figure:
-    """Write msg in an empty panel; returns its figure (saved if ``path``)."""
-    ax.text(0.5, 0.5, msg, transform=ax.transAxes, ha="center", va="center", fontsize=11,
-            color="0.3", bbox=dict(fc="0.95", ec="0.7"))
-    ax.set_xticks([])
-    ax.set_yticks([])
-    return _finish(ax.figure, path)
-
-
 def _yerr(yv, lo, hi) -> np.ndarray:
     """Error bars (2, n) from interval limits: never negative, NaN as 0."""
     return np.nan_to_num(np.vstack([np.clip(yv - _num(lo), 0, None), np.clip(_num(hi) - yv, 0, None)]))
@@ -147,35 +138,20 @@ def _norm(values, kind: str, vmin=None, vmax=None, center=None):
 
 
 def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cmap,
-                  text: str | None, text_cols: Sequence[str] | None):
-    """Draw one heatmap panel; returns the image (for a colorbar)."""
-    xs = np.sort(cells[x].dropna().unique())
-    ys = np.sort(cells[y].dropna().unique())
+                  text: str | None):
+    """Draw one heatmap panel of ``value`` over ``x`` × ``y``, each cell annotated with
+    ``text`` (a format string over the row's columns); returns the image (for a colorbar)."""
+    cells = cells.dropna(subset=[x, y])
+    xs, ys = np.sort(cells[x].unique()), np.sort(cells[y].unique())
+    rows, cols = np.searchsorted(ys, cells[y]), np.searchsorted(xs, cells[x])
     Z = np.full((len(ys), len(xs)), np.nan)
-    T = [["" for _ in xs] for _ in ys]
-    xi = {v: i for i, v in enumerate(xs)}
-    yi = {v: i for i, v in enumerate(ys)}
-    for _, row in cells.iterrows():
-        if row[x] not in xi or row[y] not in yi:
-            continue
-        i, j = yi[row[y]], xi[row[x]]
-        Z[i, j] = float(row[value]) if pd.notna(row[value]) else np.nan
-        if text is not None:
-            vals = {c: row[c] for c in (text_cols or [])}
-            vals[value] = row[value]
-            try:
-                T[i][j] = text.format(**{k: _TextVal(v) for k, v in vals.items()})
-            except (KeyError, ValueError, IndexError):
-                T[i][j] = fmt_value(row[value])
+    Z[rows, cols] = pd.to_numeric(cells[value], errors="coerce")
     cm = mpl.colormaps[cmap].with_extremes(bad="0.85")
     lo_c, hi_c = float(norm.vmin), float(norm.vmax)
     Z = np.where(np.isneginf(Z), lo_c - abs(lo_c) - 1.0, Z)   # −∞ → the "under" colour
     Z = np.where(np.isposinf(Z), hi_c + abs(hi_c) + 1.0, Z)
-    masked = np.ma.masked_invalid(Z)
-    if isinstance(norm, LogNorm):
-        masked = np.ma.masked_where(~(Z > 0), Z)
-    im = ax.imshow(masked, origin="lower", aspect="auto", cmap=cm, norm=norm,
-                   interpolation="nearest")
+    Z = np.ma.masked_where(~(Z > 0) if isinstance(norm, LogNorm) else ~np.isfinite(Z), Z)
+    im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cm, norm=norm, interpolation="nearest")
     ax.set_xticks(range(len(xs)), [fmt_value(v) for v in xs],
                   rotation=45 if len(xs) > 6 else 0)
     ax.set_yticks(range(len(ys)), [fmt_value(v) for v in ys])
@@ -183,16 +159,39 @@ def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cma
     ax.set_ylabel(axis_label(y))
     if text is not None and len(xs) * len(ys) <= 144:
         fs = 9 if len(xs) <= 6 else 7
-        for i in range(len(ys)):
-            for j in range(len(xs)):
-                if not T[i][j]:
-                    continue
-                v = Z[i, j]
-                dark = np.isfinite(v) and (not isinstance(norm, LogNorm) or v > 0) \
-                    and _luminance(cm(norm(v))) < 0.5
-                ax.text(j, i, T[i][j], ha="center", va="center", fontsize=fs,
-                        color="white" if dark else "black")
+        for i, j, rec in zip(rows, cols, cells.to_dict("records")):
+            dark = Z[i, j] is not np.ma.masked and _luminance(cm(norm(Z[i, j]))) < 0.5
+            ax.text(j, i, _cell_text(text, rec, value), ha="center", va="center", fontsize=fs,
+                    color="white" if dark else "black")
     return im
+
+
+def _cell_text(text: str, rec: dict, value: str) -> str:
+    """``text`` formatted over a cell's columns (:class:`_TextVal`); the value if it does not fit."""
+    try:
+        return text.format(**{str(k): _TextVal(v) for k, v in rec.items()})
+    except (KeyError, ValueError, IndexError):
+        return fmt_value(rec[value])
+
+
+def _heatmap_figure(cells, x: str, w: float, h: float, nrow: int, ncol: int, title: bool,
+                    panel_lines: int):
+    """A :func:`fixed_figure` for heatmap panels over ``x`` with a colorbar margin, room for
+    a figure title, ``panel_lines`` lines of title above each panel, and 45° tick labels
+    (over 6 x values)."""
+    rotated = 0.5 if x in cells and cells[x].nunique() > 6 else 0.0
+    return fixed_figure(w, h, nrow, ncol, right=1.35, top=0.2 + 0.25 * title + 0.22 * panel_lines,
+                        bottom=0.6 + rotated, hgap=0.5 + 0.22 * panel_lines + rotated)
+
+
+def _colorbar(fig, im, label: str, extend: str = "neither", ax=None) -> None:
+    """A colorbar in the right margin of a :func:`fixed_figure`, as tall as its axes; with
+    ``ax`` (a caller's axes) one that takes its room from them."""
+    cax = None
+    if ax is None:
+        sp, w = fig.subplotpars, fig.get_figwidth()
+        cax = fig.add_axes((sp.right + 0.2 / w, sp.bottom, 0.2 / w, sp.top - sp.bottom))
+    fig.colorbar(im, cax=cax, ax=ax, shrink=0.9, extend=extend).set_label(label)
 
 
 def _luminance(rgba) -> float:
@@ -222,52 +221,45 @@ class _TextVal:
 def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label: str,
                       title: str | None = None, cmap: str = "viridis", scale: str = "linear",
                       vmin=None, vmax=None, center=None, text: str | None = "{%s}",
-                      text_cols: Sequence[str] | None = None, slice_by: str | None = None,
-                      ax=None, path=None, figsize=None) -> Figure:
+                      slice_by: str | None = None, ax=None, path=None, figsize=None) -> Figure:
     """A per-cell value over two grid axes (one panel per value of ``slice_by``).
 
     Args:
-        cells: cell table with columns ``x``, ``y``, ``value`` (and
-            ``slice_by``, ``text_cols``).
+        cells: cell table with columns ``x``, ``y``, ``value`` (and ``slice_by``).
         label: colorbar label, with units.
         scale: ``"linear"`` or ``"log"`` (non-positive cells are grey).
         center: a value to centre a diverging colormap on (e.g. 0 for margins).
-        text: per-cell annotation, a format string over ``value`` and
-            ``text_cols`` (default: the value); None for none.  ``{col}``
-            prints 3 significant digits.
+        text: per-cell annotation, a format string over the cell's columns (default: the
+            value); None for none.  ``{col}`` prints 3 significant digits.
         slice_by: a third grid axis: one panel per value, shared colour scale.
+        ax: draw the first panel into this axes (of the caller's figure) instead.
     """
     if text == "{%s}":
         text = "{" + value + "}"
     slices = [None] if slice_by is None else list(np.sort(cells[slice_by].dropna().unique()))
     if ax is not None:
-        fig, axes = ax.figure, [ax]
-        slices = slices[:1]
+        fig, axes, slices = ax.figure, [ax], slices[:1]
     else:
-        n = max(len(slices), 1)
-        ncol = min(n, 3)
-        nrow = math.ceil(n / ncol)
-        w = figsize or (5.6 * ncol + 1.2, 4.6 * nrow)
-        fig = Figure(figsize=w, layout="constrained")
-        axes = list(np.atleast_1d(fig.subplots(nrow, ncol)).ravel())
-        for extra in axes[n:]:
+        ncol = min(len(slices), 3)
+        nrow = math.ceil(len(slices) / ncol)
+        fig, grid = _heatmap_figure(cells, x, *(figsize or (5.6 * ncol + 1.2, 4.6 * nrow)),
+                                    nrow, ncol, bool(title), int(slice_by is not None))
+        axes = list(grid.ravel())
+        for extra in axes[len(slices):]:
             extra.set_visible(False)
     if not len(cells) or value not in cells:
         return _empty(axes[0], f"no data for {value}", path)
     vals = np.asarray(cells[value], dtype=float)
     norm = _norm(vals, scale, vmin, vmax, center)
-    im = None
     for a_, s in zip(axes, slices):
-        sub = cells if s is None else cells[cells[slice_by] == s]
-        im = _heatmap_axes(a_, sub, x, y, value, norm, cmap, text, text_cols)
+        im = _heatmap_axes(a_, cells if s is None else cells[cells[slice_by] == s],
+                           x, y, value, norm, cmap, text)
         if s is not None:
             a_.set_title(f"{axis_label(slice_by)} = {fmt_value(s)}", fontsize=11)
     fin = vals[np.isfinite(vals)]
     under = bool(np.any(np.isneginf(vals)) or (fin.size and fin.min() < norm.vmin))
     over = bool(np.any(np.isposinf(vals)) or (fin.size and fin.max() > norm.vmax))
-    extend = ("neither", "min", "max", "both")[under + 2 * over]
-    cb = fig.colorbar(im, ax=axes[: len(slices)], shrink=0.9, extend=extend)
-    cb.set_label(label)
+    _colorbar(fig, im, label, ("neither", "min", "max", "both")[under + 2 * over], ax)
     if title:
         fig.suptitle(title)
     return _finish(fig, path)
@@ -287,10 +279,7 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
     when the axis spans more than a factor 20 and is positive.
     """
     if ax is None:
-        fig = Figure(figsize=(7.5, 4.6), layout="constrained")
-        ax = fig.subplots()
-    else:
-        fig = ax.figure
+        ax = fixed_figure(7.5, 4.6)[1][0, 0]
     if not len(cells) or value not in cells:
         return _empty(ax, f"no data for {value}", path)
     groups = [(None, cells)] if by is None else list(cells.groupby(by, sort=True))
@@ -324,7 +313,7 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
     ax.legend(loc="best")
     if title:
         ax.set_title(title)
-    return _finish(fig, path)
+    return _finish(ax.figure, path)
 
 
 @_styled
@@ -334,7 +323,7 @@ def plot_cell_bars(cells: pd.DataFrame, value: str, *, label: str, lo: str | Non
     """A per-cell value as bars (a study without grid axes, or cells listed by id), with
     ``lo``/``hi`` interval columns as error bars; ``bar_label`` labels the bars in a legend."""
     if ax is None:
-        ax = Figure(figsize=(max(4.0, 0.5 * len(cells) + 2.5), 4.2), layout="constrained").subplots()
+        ax = fixed_figure(max(4.0, 0.5 * len(cells) + 2.5), 4.2)[1][0, 0]
     if not len(cells) or value not in cells:
         return _empty(ax, f"no data for {value}", path)
     yv, xs = _num(cells[value]), np.arange(len(cells))
@@ -352,17 +341,15 @@ def plot_cell_bars(cells: pd.DataFrame, value: str, *, label: str, lo: str | Non
 
 def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, label: str,
                      lo: str | None = None, hi: str | None = None, title: str | None = None,
-                     path=None, **heatmap_kw) -> Figure:
-    """Dispatch on the number of grid axes: 0 → bars, 1 → line (``refs``:
-    dashed reference curves), 2 → heatmap, 3 → one heatmap panel per value of
-    the third axis.  (For more axes pass
-    the marginal cell table over the first three; :func:`jaxguide.analysis.cells.cell_table`
-    computes it.)"""
+                     path=None, refs: Sequence[tuple[str, str]] = (), hline: float | None = None,
+                     hline_label: str | None = None, **heatmap_kw) -> Figure:
+    """Dispatch on the number of grid axes: 0 → bars, 1 → line (``refs``: dashed reference
+    curves; ``hline``: a horizontal line), 2 → heatmap, 3 → one heatmap panel per value of
+    the third axis.  (For more axes pass the marginal cell table over the first three;
+    :func:`jaxguide.analysis.cells.cell_table` computes it.)"""
     axes = list(axes)
     if len(axes) == 0:
         return plot_cell_bars(cells, value, label=label, lo=lo, hi=hi, title=title, path=path)
-    refs, hline = heatmap_kw.pop("refs", ()), heatmap_kw.pop("hline", None)
-    hline_label = heatmap_kw.pop("hline_label", None)
     if len(axes) == 1:
         return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title,
                                path=path, hline=hline, hline_label=hline_label,
@@ -386,16 +373,11 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
     axes = list(axes)
     pct = f"{confidence:.0%}"
     if len(axes) <= 1:
-        fig = Figure(figsize=(8.0, 4.8), layout="constrained")
-        ax = fig.subplots()
+        fig, ((ax,),) = fixed_figure(8.0, 4.8)
         if len(axes) == 1 and len(cells):
-            sub = cells.sort_values(axes[0])
-            plot_cell_lines(sub, axes[0], "p_hat", label="violation probability",
-                            lo="ci_lo", hi="ci_hi", ax=ax)
-            ax.plot(_num(sub[axes[0]]), _num(sub["upper"]), "v--", color="tab:red",
-                    label=f"one-sided {pct} upper bound")
-            ax.legend(loc="best")
-            ax.set_ylim(-0.02, min(1.02, max(0.05, 1.15 * float(np.nanmax(_num(sub["ci_hi"]))))))
+            plot_cell_lines(cells, axes[0], "p_hat", label="violation probability", lo="ci_lo",
+                            hi="ci_hi", refs=[("upper", f"one-sided {pct} upper bound")], ax=ax)
+            ax.set_ylim(-0.02, min(1.02, max(0.05, 1.15 * float(np.nanmax(_num(cells["ci_hi"]))))))
         elif len(cells):
             plot_cell_bars(cells, "p_hat", label="violation probability", lo="ci_lo", hi="ci_hi",
                            bar_label=f"observed (two-sided {pct} CI)", ax=ax)
@@ -408,8 +390,8 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
         return _finish(fig, path)
     slice_by = axes[2] if len(axes) > 2 else None
     nslice = 1 if slice_by is None else cells[slice_by].nunique()
-    fig = Figure(figsize=(11.5, 4.6 * nslice), layout="constrained")
-    grid = fig.subplots(nslice, 2, squeeze=False)
+    fig, grid = _heatmap_figure(cells, axes[0], 11.5, 4.6 * nslice, nslice, 2, True,
+                                1 + (slice_by is not None))
     slices = [None] if slice_by is None else list(np.sort(cells[slice_by].unique()))
     fin = np.concatenate([_num(cells["p_hat"]), _num(cells["upper"])])
     fin = fin[np.isfinite(fin)]
@@ -417,15 +399,12 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
     norm = Normalize(0.0, vmax)
     for row, s in zip(grid, slices):
         sub = cells if s is None else cells[cells[slice_by] == s]
-        im = _heatmap_axes(row[0], sub, axes[0], axes[1], "p_hat", norm, "Reds",
-                           "{k:.0f}/{n:.0f}", ["k", "n"])
-        _heatmap_axes(row[1], sub, axes[0], axes[1], "upper", norm, "Reds",
-                      "≤{upper:.2g}", ["upper"])
-        suffix = "" if s is None else f"  ({axis_label(slice_by)} = {fmt_value(s)})"
+        im = _heatmap_axes(row[0], sub, axes[0], axes[1], "p_hat", norm, "Reds", "{k:.0f}/{n:.0f}")
+        _heatmap_axes(row[1], sub, axes[0], axes[1], "upper", norm, "Reds", "≤{upper:.2g}")
+        suffix = "" if s is None else f"\n{axis_label(slice_by)} = {fmt_value(s)}"
         row[0].set_title("observed violation rate k/n" + suffix, fontsize=11)
         row[1].set_title(f"exact one-sided {pct} upper bound" + suffix, fontsize=11)
-    cb = fig.colorbar(im, ax=grid.ravel().tolist(), shrink=0.9)
-    cb.set_label("violation probability")
+    _colorbar(fig, im, "violation probability")
     fig.suptitle(title or "violation probability per grid cell")
     return _finish(fig, path)
 
@@ -437,8 +416,7 @@ def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_la
                 label_col: str = "cell", logx: bool = False, title: str | None = None,
                 path=None) -> Figure:
     """Cells in a two-objective plane with the Pareto set (over all objectives) highlighted."""
-    fig = Figure(figsize=(7.5, 5.4), layout="constrained")
-    ax = fig.subplots()
+    fig, ((ax,),) = fixed_figure(7.5, 5.4)
     if not len(cells):
         return _empty(ax, "no cells", path)
     mask = np.asarray(mask, bool)
@@ -454,7 +432,7 @@ def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_la
     ax.legend(loc="best")
     ax.set_title(title or "gain recommendation: Pareto set of grid cells")
     FigureCanvasAgg(fig)          # a renderer, for the label boxes in pixels
-    fig.draw_without_rendering()  # final limits and layout (nothing rasterized)
+    ax.autoscale_view()           # the final limits (the layout is fixed): no draw needed
     _label_points(ax, xv[mask], yv[mask], cells[label_col].to_numpy()[mask])
     return _finish(fig, path)
 

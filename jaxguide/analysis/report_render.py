@@ -19,7 +19,7 @@ from jaxguide.analysis import plots
 from jaxguide.analysis import report_plots as rp
 from jaxguide.analysis import report_map, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, OBJECTIVE_LABELS, axis_name
-from jaxguide.analysis.document import Doc
+from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import ReportSummary, Sensitivities, Worst
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
@@ -212,12 +212,12 @@ def _grid_specs(cells: pd.DataFrame) -> list:
          "scale is clipped, the text gives the value; −∞: a non-finite engagement)."),
         ("grid_eps_ss_median", "eps_ss_median", r"median $\epsilon_{ss}$ (m)",
          dict(cmap="viridis", text="{eps_ss_median:.2g}\nvs {ss_bound_printed_med:.2g}",
-              text_cols=["ss_bound_printed_med"], refs=SS_REFS),
+              refs=SS_REFS),
          "Median steady-state error per cell; the text gives it beside the printed bound "
          "(median over the cell)."),
         ("grid_eps_ss_p95", "eps_ss_p95", r"95th-percentile $\epsilon_{ss}$ (m)",
          dict(cmap="viridis", text="{eps_ss_p95:.2g}\nvs {ss_bound_printed_med:.2g}",
-              text_cols=["ss_bound_printed_med"], refs=SS_REFS),
+              refs=SS_REFS),
          "95th percentile of the steady-state error per cell, beside the printed bound."),
         ("grid_effort", "effort_median", r"median effort $\int J\,dt$", dict(cmap="magma_r"),
          "Median control effort per cell."),
@@ -237,9 +237,9 @@ def _grid_specs(cells: pd.DataFrame) -> list:
 
 def _grid_figures(doc: Doc, cells: pd.DataFrame, axes, confidence) -> None:
     pct = f"{confidence:.0%}"
-    doc.figure("grid_violation", rp.plot_violation_grid(cells, axes, confidence=confidence),
-               f"Violation probability per cell: observed k/n and the exact one-sided {pct} "
-               "upper bound (Clopper–Pearson).")
+    doc.figure("grid_violation", f"Violation probability per cell: observed k/n and the exact "
+               f"one-sided {pct} upper bound (Clopper–Pearson).",
+               rp.plot_violation_grid, cells, axes, confidence=confidence)
     cells = cells.copy()
     if {"eps_ss_p95", "ss_bound_printed_med"} <= set(cells):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -248,8 +248,8 @@ def _grid_figures(doc: Doc, cells: pd.DataFrame, axes, confidence) -> None:
     for name, col, label, kw, caption in _grid_specs(cells):
         if col in cells and cells[col].notna().any():
             boundary = dict(hline=0.0, hline_label="boundary") if col == "margin_worst" else {}
-            doc.figure(name, rp.plot_grid_metric(cells, axes, col, label=label, **boundary, **kw),
-                       caption)
+            doc.figure(name, caption, rp.plot_grid_metric, cells, axes, col, label=label,
+                       **boundary, **kw)
 
 
 def _grid_section(doc: Doc, s: ReportSummary) -> None:
@@ -298,10 +298,10 @@ def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
 
 def _distribution_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Distributions over all engagements")
-    doc.figure("ecdf_eps", dp.plot_eps_ecdf(s.df), "Empirical CDFs of ε_min and ε_max over each "
-               "engagement; dashed lines at −a and b (the safe set).")
-    doc.figure("margin_hist", dp.plot_margin_hist(s.df), "Histogram of the worst margin "
-               "min over time of min(b − ε, ε + a); ≤ 0 m is a violation (log counts).")
+    doc.figure("ecdf_eps", "Empirical CDFs of ε_min and ε_max over each engagement; dashed "
+               "lines at −a and b (the safe set).", dp.plot_eps_ecdf, s.df)
+    doc.figure("margin_hist", "Histogram of the worst margin min over time of "
+               "min(b − ε, ε + a); ≤ 0 m is a violation (log counts).", dp.plot_margin_hist, s.df)
 
 
 def _cell_list(cell_ids, cells: pd.DataFrame, axes, frac_col: str | None = None) -> str:
@@ -351,8 +351,8 @@ def _ss_section(doc: Doc, s: ReportSummary) -> None:
         doc.p(f"The corrected bound is undefined (no sliding mode, |Δ| ≥ K2, or no quasi-static "
               f"equilibrium inside the safe set) for {ss['corrected_undefined']} finite "
               "engagement(s); they are left out of its fraction.")
-    doc.figure("ss_scatter", dp.plot_ss_scatter(s.df), "Measured ε_ss against the predicted bound "
-               "(log–log). Points above y = x break the bound.")
+    doc.figure("ss_scatter", "Measured ε_ss against the predicted bound (log–log). Points "
+               "above y = x break the bound.", dp.plot_ss_scatter, s.df)
 
 
 # ====================================================================== worst engagements
@@ -372,13 +372,13 @@ def _worst_figures(doc: Doc, s: ReportSummary, group, number: int, plotted: set)
         axes_txt = _axes_text(s.run.axes, row)
         label = f"id {rec['id']}" + (f" ({axes_txt})" if axes_txt else "")
         doc.h(3, f"Engagement {rec['id']} (cell {rec['cell']}, {rec['status']})")
-        doc.figure(f"worst_{rec['id']}_errors", plots.plot_errors(traj, (a, b), title=label),
-                   f"Engagement {rec['id']}: range error with −a and b, and speed error.")
-        doc.figure(f"worst_{rec['id']}_traj3d", plots.plot_trajectory_3d(traj, title=label),
-                   f"Engagement {rec['id']}: 3D trajectories of pursuer and target.")
+        doc.figure(f"worst_{rec['id']}_errors", f"Engagement {rec['id']}: range error with "
+                   "−a and b, and speed error.", plots.plot_errors, traj, (a, b), title=label)
+        doc.figure(f"worst_{rec['id']}_traj3d", f"Engagement {rec['id']}: 3D trajectories of "
+                   "pursuer and target.", plots.plot_trajectory_3d, traj, title=label)
     a, b = (float(u[0]) if len(u := group.rows[c].unique()) == 1 else None for c in ("a", "b"))
-    doc.figure(f"worst_overlay_{number}", dp.plot_error_overlay(overlay, a, b),
-               f"Range error of the worst engagements ({group.title}), overlaid.")
+    doc.figure(f"worst_overlay_{number}", f"Range error of the worst engagements "
+               f"({group.title}), overlaid.", dp.plot_error_overlay, overlay, a, b)
 
 
 def _worst_section(doc: Doc, s: ReportSummary) -> None:
@@ -422,11 +422,10 @@ def _recommend_section(doc: Doc, s: ReportSummary) -> None:
           "for effort or speed.")
     doc.table(rec.table, fmt={"upper": fmt_p})
     if len(cells) > 1 and {"upper", "margin_worst"} <= set(cells):
-        doc.figure("pareto", rp.plot_pareto(cells, "upper", "margin_worst", mask=rec.mask,
-                                            x_label=OBJECTIVE_LABELS["upper"],
-                                            y_label=OBJECTIVE_LABELS["margin_worst"]),
-                   "Grid cells in the (upper bound, worst margin) plane; red: the Pareto set "
-                   "over all objectives (so a red point may look dominated in this projection).")
+        doc.figure("pareto", "Grid cells in the (upper bound, worst margin) plane; red: the "
+                   "Pareto set over all objectives (so a red point may look dominated in this "
+                   "projection).", rp.plot_pareto, cells, "upper", "margin_worst", mask=rec.mask,
+                   x_label=OBJECTIVE_LABELS["upper"], y_label=OBJECTIVE_LABELS["margin_worst"])
 
 
 def _holdout_section(doc: Doc, s: ReportSummary) -> None:
@@ -443,14 +442,15 @@ def _holdout_section(doc: Doc, s: ReportSummary) -> None:
 
 # ====================================================================== the document
 
-def render(s: ReportSummary, say=lambda *_: None) -> Doc:
+def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     """The report document of a summary (without the timing line: :func:`footer`): the
-    verdict first, then the numbers and maps, provenance and the study file last (collapsed)."""
-    doc = Doc(f"Safety report: {s.run.name}")
+    verdict first, then the numbers and maps, provenance and the study file last (collapsed).
+    Its figures go to ``figures`` (each drawn once: rendering again, e.g. once the
+    re-simulations are in, draws only the new ones)."""
+    doc = Doc(f"Safety report: {s.run.name}", figures)
     _verdict(doc, s)
     _overall_section(doc, s)
     _cells_section(doc, s)
-    say("report: figures")
     _grid_section(doc, s)
     report_map.section(doc, s.run.dir)     # only when the run directory holds a map
     report_sensitivity.section(doc, s.run.dir)   # only for a sensitivity study

@@ -92,7 +92,7 @@ def section(doc: Doc, run_dir) -> None:
     for out in FIGURE_OUTPUTS:
         sub = first[first["output"] == out]
         if len(sub):
-            doc.figure(f"sensitivity_{out}", sens.bar_chart(sub, out),
-                       f"{out}: {key} per input (bars: bootstrap half-widths)")
+            doc.figure(f"sensitivity_{out}", f"{out}: {key} per input (bars: bootstrap "
+                       "half-widths)", sens.bar_chart, sub, out)
     cols = [c for c in (sens.SOBOL_COLUMNS if key == "ST" else sens.MORRIS_COLUMNS) if c in first]
     doc.table(first.sort_values(["output", key], ascending=[True, False])[cols].reset_index(drop=True))

@@ -471,8 +471,13 @@ def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
                     conv_samples: int = 8, conv_tol: float = SETTLE_BAND, holdout_cells: int = 3,
                     holdout_seed: int | None = None, rerun: bool = True,
                     sensitivities: bool = True,
-                    say: Callable[[str], None] = lambda *_: None) -> ReportSummary:
-    """Every number of the report of ``run`` (arguments: :func:`jaxguide.analysis.report.build_report`)."""
+                    say: Callable[[str], None] = lambda *_: None,
+                    before_long_runs: Callable[[ReportSummary], None] | None = None) -> ReportSummary:
+    """Every number of the report of ``run`` (arguments: :func:`jaxguide.analysis.report.build_report`).
+
+    ``before_long_runs`` is called with the summary so far (everything but the gain
+    sensitivities and the hold-out, whose sections it leaves out) before those two are
+    computed: the report draws its figures meanwhile."""
     df, conv_note = run.df.copy(), "not computed"
     if conv_samples > 0 and len(df):
         df, conv_note = with_convergence(run, df, conv_samples, conv_tol, rerun, say)
@@ -482,16 +487,7 @@ def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
     fig_axes, fcells, pool_note = figure_cells(run, df, confidence, design)
     window = window_start(run)
     rec = compute_recommendation(run, cells)
-    sens_asked = bool(sensitivities and len(df))
-    sens, sens_err = (_guarded("gain sensitivities", say, compute_sensitivities, run, df, cells, say)
-                      if sens_asked else (None, None))
-    worst_ = compute_worst(run, df, worst, rerun, say)
-    hold_asked = holdout > 0 and bool(rec.recommended_cells)
-    hold, hold_err = (_guarded("hold-out", say, compute_holdout, run, rec.recommended_cells,
-                               holdout, holdout_cells, holdout_seed, confidence, say, cells,
-                               design)
-                      if hold_asked else (None, None))
-    return ReportSummary(
+    so_far = ReportSummary(
         run=run, df=df, confidence=confidence, target_p=target_p, conv_note=conv_note,
         cells=cells, overall=overall, certification=cert,
         zero_failure_upper=(stats.upper_bound_zero(overall["n"], confidence)
@@ -500,6 +496,19 @@ def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
                                     for p in CERTIFY_TARGETS]),
         provenance=provenance_rows(run), study_text=study_text(run) if run.study else "",
         figure_axes=fig_axes, figure_cells=fcells, pool_note=pool_note,
-        ss=ss_verdict(df, window), window=window, worst=worst_, recommendation=rec,
-        sensitivities=sens, sensitivity_error=sens_err, sensitivities_asked=sens_asked,
+        ss=ss_verdict(df, window), window=window, worst=compute_worst(run, df, worst, rerun, say),
+        recommendation=rec, sensitivities=None, sensitivity_error=None, sensitivities_asked=False,
+        holdout=None, holdout_error=None, holdout_samples=0)
+    if before_long_runs is not None:
+        before_long_runs(so_far)
+    sens_asked = bool(sensitivities and len(df))
+    sens, sens_err = (_guarded("gain sensitivities", say, compute_sensitivities, run, df, cells, say)
+                      if sens_asked else (None, None))
+    hold_asked = holdout > 0 and bool(rec.recommended_cells)
+    hold, hold_err = (_guarded("hold-out", say, compute_holdout, run, rec.recommended_cells,
+                               holdout, holdout_cells, holdout_seed, confidence, say, cells,
+                               design)
+                      if hold_asked else (None, None))
+    return dataclasses.replace(
+        so_far, sensitivities=sens, sensitivity_error=sens_err, sensitivities_asked=sens_asked,
         holdout=hold, holdout_error=hold_err, holdout_samples=int(holdout) if hold_asked else 0)

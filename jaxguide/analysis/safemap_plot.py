@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch, Rectangle
+from matplotlib.patches import Patch
 
 from jaxguide.analysis import safemap as sm
-from jaxguide.analysis.plots import _styled, save_figure
+from jaxguide.analysis.plots import _styled, fixed_figure, save_figure
 from jaxguide.analysis.report_plots import axis_label
 
 COLOURS = {"safe": "#4caf50", "unsafe": "#e53935", "undecided": "#bdbdbd"}
@@ -37,11 +38,11 @@ def map_figure(spec: sm.MapSpec, frame: pd.DataFrame, engagements: int) -> Figur
     """Cells coloured by verdict (outlined: the quadtree), the estimated boundary p̂ = P
     drawn, log axes where the study's axes are logarithmic; ``engagements``: the run's
     total (split cells' included)."""
-    fig = Figure(figsize=(7.0, 5.6))
-    ax = fig.add_subplot(1, 1, 1)
-    for r in frame.itertuples():
-        ax.add_patch(Rectangle((r.lo_1, r.lo_2), r.hi_1 - r.lo_1, r.hi_2 - r.lo_2,
-                               facecolor=COLOURS[r.verdict], edgecolor="white", linewidth=0.6))
+    fig, ((ax,),) = fixed_figure(9.2, 5.6, right=2.5)      # the legend in the right margin
+    lo1, hi1, lo2, hi2 = (frame[c].to_numpy(float) for c in ("lo_1", "hi_1", "lo_2", "hi_2"))
+    corners = np.stack([np.c_[lo1, lo2], np.c_[hi1, lo2], np.c_[hi1, hi2], np.c_[lo1, hi2]], axis=1)
+    ax.add_collection(PolyCollection(corners, facecolors=[COLOURS[v] for v in frame["verdict"]],
+                                     edgecolors="white", linewidths=0.6), autolim=False)
     a1, a2 = spec.axes
     ax.set_xscale("log" if a1.log else "linear")
     ax.set_yscale("log" if a2.log else "linear")
@@ -58,7 +59,6 @@ def map_figure(spec: sm.MapSpec, frame: pd.DataFrame, engagements: int) -> Figur
     what = "dense grid" if spec.dense else "adaptive map"
     ax.set_title(f"{what}: P(failure) < {spec.target_p:g}?  {engagements} "
                  f"engagements, confidence {spec.confidence:g}", fontsize=9)
-    fig.tight_layout()
     return fig
 
 

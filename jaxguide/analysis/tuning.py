@@ -18,7 +18,6 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pandas as pd
 
 from jaxguide.analysis.worst_case import ADAM, broadcast_params, rollout, with_profile
@@ -192,6 +191,7 @@ def tune_gains(params: EngagementParams, config: SimConfig, steps: int = 20, lr:
     if not all(v > 0 for v in g0):
         raise ValueError(f"initial gains {dict(zip(names, g0))}: log-gain tuning needs them > 0")
     x = jnp.log(jnp.asarray(g0, jnp.result_type(float)))
+    import optax  # lazy: the report imports this module for sensitivities, only tuning needs optax
     opt = optax.adam(lr, **ADAM)
     state = opt.init(x)
     eb = None if effort_budget is None else float(effort_budget)
