@@ -107,10 +107,17 @@ def test_sweep_bar_in_place_on_a_terminal():
 
 
 def test_report_phase_bars_one_per_phase():
-    from jaxguide.analysis.report import phase_progress
+    """One bar per phase, warnings as plain lines; a stream that is not a terminal (a log
+    file) gets no once-a-second redraws."""
+    import time
+
+    from jaxguide.analysis.report import PhaseBars
 
     out = io.StringIO()
-    say = phase_progress(out)
+    say = PhaseBars(out)
+    say("report: convergence time")
+    time.sleep(1.3)
+    assert out.getvalue().count("report: convergence time [") == 1
     say("report: convergence time")
     say("report: warning: hold-out failed (X)")
     say("report: figures")

@@ -334,6 +334,19 @@ def test_figures_are_drawn_before_the_long_runs_and_once_each(run_dir, tmp_path,
     assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == sorted(p.name for p in written)
 
 
+def test_rerun_match_of_non_finite_margins(run_dir):
+    """A re-simulated margin_min matches the stored one within 0.1 %, or as the same infinity,
+    or both NaN; a NaN against a number does not match."""
+    from jaxguide.analysis.report_summary import _worst_group
+
+    run = load_run(run_dir)
+    wdf = run.df.head(5).assign(margin_min=[1.0, -np.inf, 2.0, np.nan, 3.0])
+    mdf = wdf.assign(margin_min=[1.0005, -np.inf, np.nan, np.nan, 3.1])
+    group = _worst_group(run, "t", wdf, mdf)
+    assert [r["rerun_matches"] for r in group.records] == [True, True, False, True, False]
+    assert group.n_differ == 2
+
+
 def test_summary_records_a_failed_resimulation(run_dir, monkeypatch):
     """A run the current code cannot re-simulate (here: a missing input column) leaves a
     note in the convergence-time definition and the worst section; the rest is computed."""

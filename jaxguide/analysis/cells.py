@@ -1,21 +1,14 @@
 """Per-cell statistics of a results table: the one per-cell aggregation.
 
-One row per grid cell (or per value combination of any columns): how many
-engagements failed, with exact intervals, and the distribution of the
-metrics.  The report, :func:`jaxguide.api.grid_view` and the notebooks all
-aggregate with :func:`cell_table`.
-
-* **Failure** of an engagement: :func:`jaxguide.model.metrics.failed`, i.e.
-  the range error left the safe set (``violated``) *or* the state became
-  non-finite (``nonfinite``; safety unknown, counted as a failure —
-  conservative).  The count of each is kept separately.
-* **Interval** of a cell's failure probability: the one valid for the
-  sampling design (:class:`Design`, :func:`jaxguide.analysis.intervals.failure_interval`):
-  exact Clopper–Pearson for i.i.d. draws, a replicate interval (or none, with
-  the reason) for Latin-hypercube and Sobol designs; ``method`` names it.
-* **Recommendation**: the Pareto set of cells over :data:`OBJECTIVES`
-  (:func:`recommend`), ranked by :func:`rank_recommended`; only failure-free
-  cells are recommended (:func:`ranked_recommendation`).
+One row per grid cell (or per value combination of any columns, :func:`cell_table`): how
+many engagements failed, with the interval valid for the sampling design (:class:`Design`,
+:func:`jaxguide.analysis.intervals.failure_interval`; ``method`` names it), and the
+distribution of the metrics.  The report, :func:`jaxguide.api.grid_view` and the notebooks
+all aggregate with it.  **Failure** of an engagement: :func:`jaxguide.model.metrics.failed`,
+i.e. the range error left the safe set (``violated``) *or* the state became non-finite
+(``nonfinite``; safety unknown, counted as a failure — conservative), each counted apart.
+The recommendation: the failure-free cells of the Pareto set over :data:`OBJECTIVES`
+(:func:`ranked_recommendation`).
 """
 
 from __future__ import annotations
@@ -91,9 +84,7 @@ def axis_name(col: str) -> str:
 
 def nonfinite_mask(df: pd.DataFrame) -> pd.Series:
     """True where an engagement's state became non-finite (False if the table has no flag)."""
-    if "nonfinite" not in df:
-        return pd.Series(False, index=df.index)
-    return df["nonfinite"].astype(bool)
+    return df["nonfinite"].astype(bool) if "nonfinite" in df else pd.Series(False, index=df.index)
 
 
 def ss_evaluated(df: pd.DataFrame) -> pd.Series:
@@ -111,14 +102,11 @@ def status_counts(df: pd.DataFrame) -> tuple[int, int]:
     return int((v & ~nf).sum()), int(nf.sum())
 
 
-def _bool_col(df, name) -> pd.Series:
-    if name not in df:
-        return pd.Series(np.nan, index=df.index)
-    return df[name].astype("float")
-
-
-def _q(x: pd.Series, q: float) -> float:
-    v = pd.to_numeric(x, errors="coerce").to_numpy(dtype=float)
+def _q(sub: pd.DataFrame, col: str, q: float) -> float:
+    """The q-quantile of ``sub[col]`` over its finite values (NaN if none, or no such column)."""
+    if col not in sub:
+        return math.nan
+    v = pd.to_numeric(sub[col], errors="coerce").to_numpy(dtype=float)
     v = v[np.isfinite(v)]
     return float(np.quantile(v, q)) if v.size else math.nan
 
@@ -135,7 +123,7 @@ def _fraction_holds(sub: pd.DataFrame) -> dict:
         base = sub if bcol is None else clean
         if bcol is not None and bcol in base:
             base = base[pd.to_numeric(base[bcol], errors="coerce").notna()]
-        v = _bool_col(base, col)
+        v = base[col].astype(float) if col in base else pd.Series(dtype=float)
         out[key] = float(v.mean()) if v.notna().any() else math.nan
     return out
 
@@ -145,10 +133,9 @@ def _convergence(sub: pd.DataFrame) -> dict:
         return {}
     t = pd.to_numeric(sub["t_conv"], errors="coerce").dropna().to_numpy(float)
     # inverted_cdf picks a sample (∞ allowed) instead of interpolating (∞ − ∞ = NaN)
-    return dict(t_conv_n=int(t.size),
-                t_conv_settled=float(np.isfinite(t).mean()) if t.size else math.nan,
-                t_conv_median=float(np.quantile(t, 0.5, method="inverted_cdf")) if t.size else math.nan,
-                t_conv_p90=float(np.quantile(t, 0.9, method="inverted_cdf")) if t.size else math.nan)
+    q = lambda p: float(np.quantile(t, p, method="inverted_cdf")) if t.size else math.nan  # noqa: E731
+    return dict(t_conv_n=int(t.size), t_conv_settled=float(np.isfinite(t).mean()) if t.size
+                else math.nan, t_conv_median=q(0.5), t_conv_p90=q(0.9))
 
 
 def interval(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
@@ -159,9 +146,9 @@ def interval(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
     (3/n, i.i.d. and k = 0 only, else NaN)."""
     iv = failure_interval(failed(sub), design.sampler, design.replicate_ids(sub), confidence)
     n, k = iv["n"], iv["k"]
-    return dict(n=n, k=k, method=iv["method"], p_hat=iv["p_hat"], ci_lo=iv["ci_lo"],
-                ci_hi=iv["ci_hi"], upper=iv["upper"], certifiable=iv["certifiable"],
-                interval_note=iv["reason"], replicates=iv["replicates"],
+    return dict({c: iv[c] for c in ("n", "k", "method", "p_hat", "ci_lo", "ci_hi", "upper",
+                                    "certifiable")}, interval_note=iv["reason"],
+                replicates=iv["replicates"],
                 rule_of_three=stats.rule_of_three(n) if k == 0 and n and iv["certifiable"]
                 else math.nan)
 
@@ -169,24 +156,18 @@ def interval(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
 def aggregate(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
               design: Design = IID) -> dict:
     """The statistics of one group of engagements (one row of :func:`cell_table`)."""
-    iv = interval(sub, confidence, design)
     nonf = nonfinite_mask(sub)
-    clean = sub[~nonf] if "nonfinite" in sub else sub
+    clean = sub[~nonf]
     nv, nf = status_counts(sub)
-    out = dict(iv, n_violated=nv, n_nonfinite=nf,
-               margin_worst=(-math.inf if nonf.any() else _q(sub["margin_min"], 0.0))
-               if "margin_min" in sub else math.nan,
-               margin_median=_q(sub["margin_min"], 0.5) if "margin_min" in sub else math.nan,
-               eps_ss_median=_q(clean["eps_ss"], 0.5) if "eps_ss" in sub else math.nan,
-               eps_ss_p95=_q(clean["eps_ss"], 0.95) if "eps_ss" in sub else math.nan,
-               effort_median=_q(clean["effort"], 0.5) if "effort" in sub else math.nan,
-               effort_p95=_q(clean["effort"], 0.95) if "effort" in sub else math.nan)
-    for col, key in (("ss_bound_printed", "ss_bound_printed_med"),
-                     ("ss_bound_corrected", "ss_bound_corrected_med")):
-        out[key] = _q(sub[col], 0.5) if col in sub else math.nan
-    out.update(_fraction_holds(sub))
-    out.update(_convergence(sub))
-    return out
+    return dict(interval(sub, confidence, design), n_violated=nv, n_nonfinite=nf,
+                margin_worst=-math.inf if nonf.any() and "margin_min" in sub
+                else _q(sub, "margin_min", 0.0),
+                margin_median=_q(sub, "margin_min", 0.5),
+                eps_ss_median=_q(clean, "eps_ss", 0.5), eps_ss_p95=_q(clean, "eps_ss", 0.95),
+                effort_median=_q(clean, "effort", 0.5), effort_p95=_q(clean, "effort", 0.95),
+                ss_bound_printed_med=_q(sub, "ss_bound_printed", 0.5),
+                ss_bound_corrected_med=_q(sub, "ss_bound_corrected", 0.5),
+                **_fraction_holds(sub), **_convergence(sub))
 
 
 def cell_table(df: pd.DataFrame, by: list[str] | None = None,
@@ -216,16 +197,13 @@ def cell_table(df: pd.DataFrame, by: list[str] | None = None,
     """
     keys = list(by) if by else (["cell"] if "cell" in df else [])
 
-    def stats_of(sub):
-        row = aggregate(sub, confidence, design)
-        row.update({name: fn(sub) for name, fn in (extra or {}).items()})
-        return row
+    def stats_of(sub) -> dict:
+        return dict(aggregate(sub, confidence, design), **{k: fn(sub) for k, fn in (extra or {}).items()})
 
     if not keys:
         return pd.DataFrame([dict(cell=0, **stats_of(df))])
     rows = []
-    for key, sub in df.groupby(keys, sort=True, dropna=False):
-        key = key if isinstance(key, tuple) else (key,)
+    for key, sub in df.groupby(keys, sort=True, dropna=False):   # key: a tuple (a list of keys)
         row = dict(zip(keys, key))
         if "cell" not in row and "cell" in sub:
             cells = sub["cell"].unique()
@@ -248,8 +226,7 @@ def worst_engagements(df: pd.DataFrame, n: int) -> pd.DataFrame:
     if n <= 0 or not len(df):
         return df.iloc[:0]
     key = pd.to_numeric(df["margin_min"], errors="coerce").fillna(-np.inf)
-    if "nonfinite" in df:
-        key = key.where(~df["nonfinite"].astype(bool), -np.inf)
+    key = key.where(~nonfinite_mask(df), -np.inf)
     order = np.argsort(key.to_numpy(), kind="stable")[:n]
     return df.iloc[order]
 
@@ -257,8 +234,7 @@ def worst_engagements(df: pd.DataFrame, n: int) -> pd.DataFrame:
 def recommend(cells: pd.DataFrame, objectives: dict[str, str] | None = None) -> np.ndarray:
     """Pareto mask of grid cells over ``objectives`` (default :data:`OBJECTIVES`,
     those present; columns entirely NaN are left out)."""
-    obj = dict(objectives or OBJECTIVES)
-    obj = {c: d for c, d in obj.items() if c in cells and cells[c].notna().any()}
+    obj = {c: d for c, d in (objectives or OBJECTIVES).items() if c in cells and cells[c].notna().any()}
     if not obj or not len(cells):
         return np.zeros(len(cells), bool)
     return stats.pareto_mask(cells, obj)
@@ -267,13 +243,10 @@ def recommend(cells: pd.DataFrame, objectives: dict[str, str] | None = None) -> 
 def rank_recommended(cells: pd.DataFrame, mask) -> pd.DataFrame:
     """Pareto cells ordered: upper bound ↑, convergence time (p90) ↑, worst margin ↓, effort ↑."""
     sub = cells[np.asarray(mask, bool)].copy()
-    keys, asc = [], []
-    for c, a in (("upper", True), ("t_conv_p90", True), ("margin_worst", False),
-                 ("effort_median", True)):
-        if c in sub:
-            keys.append(c)
-            asc.append(a)
-    return sub.sort_values(keys, ascending=asc, na_position="last") if keys else sub
+    order = {c: a for c, a in (("upper", True), ("t_conv_p90", True), ("margin_worst", False),
+                               ("effort_median", True)) if c in sub}
+    return (sub.sort_values(list(order), ascending=list(order.values()), na_position="last")
+            if order else sub)
 
 
 def ranked_recommendation(cells: pd.DataFrame, mask=None) -> tuple[pd.DataFrame, str]:

@@ -6,14 +6,9 @@ embedded as ``data:`` URIs, inline CSS, no scripts: opens offline); ``report.md`
 figures beside it in ``figures/``; ``summary.json``, the report's numbers.
 
 :func:`build_report` computes the summary
-(:func:`jaxguide.analysis.report_summary.compute_summary`: failure = violated or non-finite,
-:func:`jaxguide.model.metrics.failed`; intervals valid for the sampling design,
-:mod:`jaxguide.analysis.intervals`; per-cell aggregation, :mod:`jaxguide.analysis.cells`;
-steady-state verdict, :mod:`jaxguide.analysis.steady_state`; worst engagements, hold-out and
-gain sensitivities re-simulated, :mod:`jaxguide.analysis.resimulate`), renders it
-(:func:`jaxguide.analysis.report_render.render`, which also states every definition in the
-report's own text) and writes the files.  The figures are drawn while the gain sensitivities
-and the hold-out run (:class:`jaxguide.analysis.document.FigureFiles`).
+(:func:`jaxguide.analysis.report_summary.compute_summary`), renders it
+(:func:`jaxguide.analysis.report_render.render`) and writes the files; the figures are drawn
+while the gain sensitivities and the hold-out run (:class:`jaxguide.analysis.document.FigureFiles`).
 """
 
 from __future__ import annotations
@@ -25,45 +20,30 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from jaxguide.analysis import report_map, report_render, report_sensitivity, stats
+from jaxguide.analysis import report_map, report_render, report_sensitivity
 from jaxguide.analysis.document import FigureFiles
 from jaxguide.analysis.report_summary import compute_summary
-from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.sim import jsonio
 from jaxguide.study.rundir import load_run
 
 
-def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
-                 confidence: float = stats.DEFAULT_CONFIDENCE, target_p: float = 1e-3,
-                 conv_samples: int = 8, conv_tol: float = SETTLE_BAND, holdout_cells: int = 3,
-                 holdout_seed: int | None = None, rerun: bool = True,
-                 sensitivities: bool = True, fig_format: str = "png",
-                 figure_helpers: int | None = 0, progress=print) -> dict:
+def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: int | None = 0,
+                 progress=print, **options) -> dict:
     """Write ``report.html``, ``report.md`` (+ ``figures/``) and ``summary.json``.
 
     Args:
         run_dir: a directory written by ``jaxguide sweep``.
         out: output directory (default ``RUN_DIR/report``).
-        worst: number of worst engagements to tabulate and re-simulate.
-        holdout: fresh samples per recommended cell (0 = none).
-        confidence: level of all intervals.
-        target_p: violation probability to certify with zero failures.
-        conv_samples: engagements per cell re-simulated for the convergence
-            time when it is not streamed (0 = leave convergence time out of the
-            recommendation).
-        conv_tol: settling band as a fraction of min(a, b).
-        holdout_cells: how many of the ranked Pareto cells the hold-out re-runs.
-        holdout_seed: seed of the hold-out (default: the run's seed + 1).
-        rerun: re-simulate at all (False: no trajectories, no convergence time).
-        sensitivities: add the gain sensitivities (forward mode and finite
-            differences) of one engagement of the top recommended cell, over
-            min(tf, 20 s); a failure there leaves a note, the report is still written.
         fig_format: format of the figures in ``figures/``: png (150 dpi), svg or pdf.
         figure_helpers: processes that draw the figures while the gain sensitivities and
             the hold-out run (:class:`jaxguide.analysis.plots.FigureWriter`; None: one per core beyond the
             first; the ``jaxguide`` command's choice, default 0 for library callers).
-        progress: a callable for progress lines (None: silent; :func:`phase_progress`:
-            one tqdm bar per phase).
+        progress: a callable for progress lines (None: silent; :class:`PhaseBars`: one tqdm
+            bar per phase); its ``done`` method, if any, takes the last line.
+        **options: what the report computes, the fields of
+            :class:`jaxguide.analysis.report_summary.ReportOptions` (``worst``, ``holdout``,
+            ``confidence``, ``target_p``, ``conv_samples``, ``conv_tol``, ``holdout_cells``,
+            ``holdout_seed``, ``rerun``, ``sensitivities``).
 
     Returns:
         The summary dict (also written to ``summary.json``; DataFrames where the
@@ -83,11 +63,7 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
             say("report: figures")
             report_render.render(so_far, figures)
 
-        summary = compute_summary(run, worst, holdout, confidence=confidence, target_p=target_p,
-                                  conv_samples=conv_samples, conv_tol=conv_tol,
-                                  holdout_cells=holdout_cells, holdout_seed=holdout_seed,
-                                  rerun=rerun, sensitivities=sensitivities, say=say,
-                                  before_long_runs=draw_meanwhile)
+        summary = compute_summary(run, say=say, before_long_runs=draw_meanwhile, **options)
         doc = report_render.render(summary, figures)
         say("report: writing (the last figures)")
         result = summary.as_dict()
@@ -101,32 +77,32 @@ def build_report(run_dir, out=None, worst: int = 5, holdout: int = 0, *,
     md, htm = doc.write(out)
     (out / "summary.json").write_text(jsonio.dumps(result, indent=2) + "\n")
     result["files"] = dict(html=str(htm), md=str(md), json=str(out / "summary.json"))
-    (progress.done if isinstance(progress, PhaseBars) else say)(
-        f"report: {htm}, {md}, {out / 'summary.json'}")
+    getattr(progress, "done", say)(f"report: {htm}, {md}, {out / 'summary.json'}")
     return result
 
 
 class PhaseBars:
     """``build_report``'s progress as tqdm bars on stderr: each "report: …" phase gets its own
-    bar showing its elapsed time (refreshed every second), closed when the next one starts."""
+    bar showing its elapsed time (refreshed every second), closed when the next one starts;
+    warnings print as plain lines."""
 
     def __init__(self, stream=None):
         self.stream = stream if stream is not None else sys.stderr
-        self.bar, self._stop = None, threading.Event()
+        self.bar = self._stop = None
 
     def __call__(self, msg: str) -> None:
         self.close()
         if "warning" in msg:
             tqdm.write(msg, file=self.stream)
             return
-        self.bar = tqdm(total=None, desc=msg, file=self.stream, bar_format="{desc} [{elapsed}]")
-        self._stop = threading.Event()
-        threading.Thread(target=self._tick, args=(self.bar, self._stop), daemon=True).start()
+        self.bar = bar = tqdm(total=None, desc=msg, file=self.stream, bar_format="{desc} [{elapsed}]")
+        self._stop = stop = threading.Event()
 
-    @staticmethod
-    def _tick(bar, stop) -> None:
-        while not stop.wait(1.0):
-            bar.refresh()
+        def tick() -> None:     # tqdm redraws only on an update: show the elapsed time grow
+            while not stop.wait(1.0):
+                bar.refresh()
+        if getattr(self.stream, "isatty", lambda: False)():   # a log file gets no redraws
+            threading.Thread(target=tick, daemon=True).start()
 
     def done(self, msg: str) -> None:
         """Close the last bar and print ``msg`` as a plain line."""
@@ -138,8 +114,3 @@ class PhaseBars:
             self._stop.set()
             self.bar.close()
             self.bar = None
-
-
-def phase_progress(stream=None) -> PhaseBars:
-    """A ``progress`` for :func:`build_report`: one bar per re-simulation phase."""
-    return PhaseBars(stream)

@@ -9,18 +9,18 @@ from __future__ import annotations
 
 import math
 import platform
-from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
 import pandas as pd
 
+from jaxguide import __version__
 from jaxguide.analysis import distribution_plots as dp
 from jaxguide.analysis import plots
 from jaxguide.analysis import report_plots as rp
 from jaxguide.analysis import report_map, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, OBJECTIVE_LABELS, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
-from jaxguide.analysis.report_summary import ReportSummary, Sensitivities, Worst
+from jaxguide.analysis.report_summary import ReportSummary
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
@@ -44,14 +44,14 @@ def _p_fmt(*extra) -> dict:
 
 
 def _axes_text(axes, values) -> str:
+    """``K1 = 0.004, K2 = 6``: the grid-axis values of a cell or an engagement."""
     return ", ".join(f"{axis_name(a)} = {rp.fmt_value(values[a])}" for a in axes if a in values)
 
 
-def _version() -> str:
-    try:
-        return version("jaxguide")
-    except PackageNotFoundError:    # running from a source tree that was never installed
-        return "unknown"
+def _axes_note(axes, values) -> str:
+    """`` (K1 = 0.004, K2 = 6)``, or '' without grid axes."""
+    text = _axes_text(axes, values)
+    return f" ({text})" if text else ""
 
 
 # ====================================================================== the verdict
@@ -71,25 +71,21 @@ def _recommend_item(s: ReportSummary) -> str:
     if not cells:
         return f"**No recommended gains**: {s.recommendation.rule}."
     top = s.cells.loc[s.cells["cell"] == cells[0]].iloc[0]
-    axes_txt = _axes_text(s.run.axes, top)
-    text = (f"**Recommended gains**: cell {int(top['cell'])}{f' ({axes_txt})' if axes_txt else ''}, "
+    text = (f"**Recommended gains**: cell {int(top['cell'])}{_axes_note(s.run.axes, top)}, "
             f"{int(top['k'])} failures in {int(top['n'])}, upper bound {fmt_p(top['upper'])} "
             "(chosen on the same samples: optimistic)")
     if s.holdout_error is not None:
         return text + f"; the hold-out run failed ({s.holdout_error})."
     if s.holdout is None or not len(s.holdout.table):
         return text + "; no hold-out check (`--holdout N`)."
-    h = s.holdout.table.loc[s.holdout.table["cell"] == cells[0]]
-    if not len(h):
-        return text + "."
-    h = h.iloc[0]
+    h = s.holdout.table.iloc[0]      # the top recommended cell: the hold-out runs them in order
     return (text + f"; **hold-out** ({int(h['n'])} fresh samples): {int(h['k'])} failures, "
             f"upper bound {fmt_p(h['upper'])}.")
 
 
 def _ss_item(s: ReportSummary) -> str:
-    fr = [(label, s.ss.get(f"{label}_holds_fraction")) for label in ("printed", "corrected")]
-    parts = [f"the {label} bound holds in {v:.1%}" for label, v in fr if v is not None]
+    parts = [f"the {label} bound holds in {v:.1%}" for label in ("printed", "corrected")
+             if (v := s.ss.get(f"{label}_holds_fraction")) is not None]
     ne = s.ss.get("not_evaluated", 0)
     apart = (f" ({ne} finite engagement(s) not evaluated: empty ε_ss window, "
              "ss_fraction × n_steps < 1)") if ne else ""
@@ -181,9 +177,7 @@ def _overall_section(doc: Doc, s: ReportSummary) -> None:
 def _cells_section(doc: Doc, s: ReportSummary) -> None:
     pct, cells = f"{s.confidence:.0%}", s.cells
     doc.h(2, "Per grid cell")
-    show = ["cell", *s.run.axes, *CELL_COLUMNS]
-    if "t_conv_median" in cells:
-        show += ["t_conv_settled", "t_conv_median", "t_conv_p90"]
+    show = ["cell", *s.run.axes, *CELL_COLUMNS, "t_conv_settled", "t_conv_median", "t_conv_p90"]
     doc.p(f"k = failures, p_hat = k/n, [ci_lo, ci_hi] two-sided {pct}, upper = one-sided "
           f"{pct}, both by the `method` column (clopper-pearson: exact, for k = 0 upper = "
           f"1 − β^(1/n); replicate-t / clopper-pearson-pooled / none: non-i.i.d. design, see "
@@ -198,16 +192,17 @@ def _cells_section(doc: Doc, s: ReportSummary) -> None:
 def _margin_span(cells: pd.DataFrame) -> float:
     """Half-range of the margin colour scale: the largest positive margin (≥ 1 m)."""
     v = pd.to_numeric(cells.get("margin_worst", pd.Series(dtype=float)), errors="coerce").to_numpy(float)
-    v = v[np.isfinite(v)]
-    return float(max(1.0, np.max(np.abs(v[v > 0])) if (v > 0).any() else 1.0))
+    v = v[np.isfinite(v) & (v > 0)]
+    return float(max(1.0, v.max())) if v.size else 1.0
 
 
 def _grid_specs(cells: pd.DataFrame) -> list:
-    """(figure name, column, label, plot keywords, caption) of the per-cell maps."""
+    """(figure name, column, label, plot keywords, caption) of the per-cell maps (drawn where
+    the column has a value)."""
     span = _margin_span(cells)
-    specs = [
+    return [
         ("grid_margin", "margin_worst", "worst margin min(b − ε, ε + a) (m)",
-         dict(cmap="RdYlGn", center=0.0, vmin=-span, vmax=span),
+         dict(cmap="RdYlGn", center=0.0, vmin=-span, vmax=span, hline=0.0, hline_label="boundary"),
          "Worst margin in each cell (≤ 0: some engagement violated the safe set; the colour "
          "scale is clipped, the text gives the value; −∞: a non-finite engagement)."),
         ("grid_eps_ss_median", "eps_ss_median", r"median $\epsilon_{ss}$ (m)",
@@ -219,48 +214,35 @@ def _grid_specs(cells: pd.DataFrame) -> list:
          dict(cmap="viridis", text="{eps_ss_p95:.2g}\nvs {ss_bound_printed_med:.2g}",
               refs=SS_REFS),
          "95th percentile of the steady-state error per cell, beside the printed bound."),
+        ("grid_ss_ratio", "ss_ratio_log10", r"log$_{10}$(p95 $\epsilon_{ss}$ / printed bound)",
+         dict(cmap="coolwarm", center=0.0),
+         "Ratio of the 95th-percentile ε_ss to the printed bound (log10; > 0: "
+         "the bound is exceeded by at least 5 % of the cell). Grey: bound 0 or ε_ss 0."),
         ("grid_effort", "effort_median", r"median effort $\int J\,dt$", dict(cmap="magma_r"),
          "Median control effort per cell."),
+        ("grid_t_conv", "t_conv_median", "median convergence time (s)", dict(cmap="viridis_r"),
+         "Median convergence time of the re-simulated engagements per cell (grey: not settled)."),
     ]
-    if "ss_ratio_log10" in cells:
-        specs.insert(3, ("grid_ss_ratio", "ss_ratio_log10",
-                         r"log$_{10}$(p95 $\epsilon_{ss}$ / printed bound)",
-                         dict(cmap="coolwarm", center=0.0),
-                         "Ratio of the 95th-percentile ε_ss to the printed bound (log10; > 0: "
-                         "the bound is exceeded by at least 5 % of the cell). Grey: bound 0 or ε_ss 0."))
-    if "t_conv_median" in cells and cells["t_conv_median"].notna().any():
-        specs.append(("grid_t_conv", "t_conv_median", "median convergence time (s)",
-                      dict(cmap="viridis_r"), "Median convergence time of the re-simulated "
-                      "engagements per cell (grey: not settled)."))
-    return specs
-
-
-def _grid_figures(doc: Doc, cells: pd.DataFrame, axes, confidence) -> None:
-    pct = f"{confidence:.0%}"
-    doc.figure("grid_violation", f"Violation probability per cell: observed k/n and the exact "
-               f"one-sided {pct} upper bound (Clopper–Pearson).",
-               rp.plot_violation_grid, cells, axes, confidence=confidence)
-    cells = cells.copy()
-    if {"eps_ss_p95", "ss_bound_printed_med"} <= set(cells):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = cells["eps_ss_p95"] / cells["ss_bound_printed_med"]
-        cells["ss_ratio_log10"] = np.log10(ratio.where(ratio > 0))
-    for name, col, label, kw, caption in _grid_specs(cells):
-        if col in cells and cells[col].notna().any():
-            boundary = dict(hline=0.0, hline_label="boundary") if col == "margin_worst" else {}
-            doc.figure(name, caption, rp.plot_grid_metric, cells, axes, col, label=label,
-                       **boundary, **kw)
 
 
 def _grid_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Grid maps")
     if s.pool_note:
         doc.p(s.pool_note)
-    axes = s.figure_axes
+    axes, cells = s.figure_axes, s.figure_cells.copy()
     if axes:
         doc.p("Main grid axes: " + ", ".join(f"`{a}`" for a in axes[:2])
               + (f"; one panel per value of `{axes[2]}`" if len(axes) > 2 else "") + ".")
-    _grid_figures(doc, s.figure_cells, axes, s.confidence)
+    doc.figure("grid_violation", f"Violation probability per cell: observed k/n and the exact "
+               f"one-sided {s.confidence:.0%} upper bound (Clopper–Pearson).",
+               rp.plot_violation_grid, s.figure_cells, axes, confidence=s.confidence)
+    if {"eps_ss_p95", "ss_bound_printed_med"} <= set(cells):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = cells["eps_ss_p95"] / cells["ss_bound_printed_med"]
+        cells["ss_ratio_log10"] = np.log10(ratio.where(ratio > 0))
+    for name, col, label, kw, caption in _grid_specs(cells):
+        if col in cells and cells[col].notna().any():
+            doc.figure(name, caption, rp.plot_grid_metric, cells, axes, col, label=label, **kw)
 
 
 # ====================================================================== sensitivities
@@ -271,14 +253,13 @@ def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
         doc.p(f"**Gain sensitivities failed** ({s.sensitivity_error}); the rest of the report "
               "is unaffected.")
         return
-    sens: Sensitivities = s.sensitivities
+    sens = s.sensitivities
     where = (f"cell {sens.cell} ({'top recommended' if sens.recommended_cell else 'no recommended cell: the first'})"
              if sens.cell is not None else "the run's only cell")
-    axes_txt = _axes_text(s.run.axes, sens.axis_values)
     doc.p(f"Derivatives of the worst margin `margin_min`, the soft margin (soft-min, "
           f"T = {sens.temperature:g} m) and `eps_ss` with respect to the gains and bounds, by automatic "
           f"differentiation through the simulator (forward mode, `jax.jacfwd`; float64), for engagement {sens.id} of "
-          f"{where}{f' ({axes_txt})' if axes_txt else ''}, over the first {sens.tf:g} s of flight "
+          f"{where}{_axes_note(s.run.axes, sens.axis_values)}, over the first {sens.tf:g} s of flight "
           f"(the run's dt = {sens.dt:g} s; `eps_ss` is the mean |ε| over the last "
           f"{sens.ss_fraction:.0%} of that shortened run). `FD check`: central finite differences "
           "(relative step 1e-5); `FD rel. error` is the larger relative error of the two derivatives, "
@@ -335,12 +316,11 @@ def _ss_section(doc: Doc, s: ReportSummary) -> None:
               f"{ss['not_reached']} finite engagement(s) are still reaching the sliding surface "
               "then (large K1 and ε(0) give |α(ε(0))| of 10²–10³ m/s, closed at only K2 − |Δ| "
               "m/s²), so their ε_ss is not a steady-state error.")
-    for key, label, frac in (("printed_fail_cells", "printed", "ss_printed_holds"),
-                             ("corrected_fail_cells", "corrected", "ss_corrected_holds")):
-        bad = ss[key]
+    for label in ("printed", "corrected"):
+        bad = ss[f"{label}_fail_cells"]
         if bad:
             doc.p(f"Cells where the **{label}** bound fails in some engagement ({len(bad)} of "
-                  f"{len(cells)}, worst first): " + _cell_list(bad, cells, axes, frac))
+                  f"{len(cells)}, worst first): " + _cell_list(bad, cells, axes, f"ss_{label}_holds"))
         elif ss["table"]:
             doc.p(f"The {label} bound holds in every engagement of every cell (where defined).")
     if ss.get("zero_bound"):
@@ -359,21 +339,19 @@ def _ss_section(doc: Doc, s: ReportSummary) -> None:
 
 def _worst_figures(doc: Doc, s: ReportSummary, group, number: int, plotted: set) -> None:
     """Per engagement the range error and the 3D paths (once each), then an overlay."""
-    worst: Worst = s.worst
     overlay = []
     for rec, (idx, row) in zip(group.records, group.rows.iterrows()):
-        traj = worst.trajectories[idx]
+        traj = s.worst.trajectories[idx]
         overlay.append((f"id {rec['id']} ({rec['status']}, margin {rp.fmt_value(rec['margin_min'])} m)",
                         traj))
         if rec["id"] in plotted:
             continue
         plotted.add(rec["id"])
-        a, b = float(row["a"]), float(row["b"])
-        axes_txt = _axes_text(s.run.axes, row)
-        label = f"id {rec['id']}" + (f" ({axes_txt})" if axes_txt else "")
+        label = f"id {rec['id']}{_axes_note(s.run.axes, row)}"
         doc.h(3, f"Engagement {rec['id']} (cell {rec['cell']}, {rec['status']})")
         doc.figure(f"worst_{rec['id']}_errors", f"Engagement {rec['id']}: range error with "
-                   "−a and b, and speed error.", plots.plot_errors, traj, (a, b), title=label)
+                   "−a and b, and speed error.", plots.plot_errors, traj, (float(row["a"]), float(row["b"])),
+                   title=label)
         doc.figure(f"worst_{rec['id']}_traj3d", f"Engagement {rec['id']}: 3D trajectories of "
                    "pursuer and target.", plots.plot_trajectory_3d, traj, title=label)
     a, b = (float(u[0]) if len(u := group.rows[c].unique()) == 1 else None for c in ("a", "b"))
@@ -382,7 +360,7 @@ def _worst_figures(doc: Doc, s: ReportSummary, group, number: int, plotted: set)
 
 
 def _worst_section(doc: Doc, s: ReportSummary) -> None:
-    worst: Worst = s.worst
+    worst = s.worst
     doc.h(1, "Worst engagements")
     if not worst.groups:
         doc.p("No engagements.")
@@ -469,5 +447,5 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
 def footer(doc: Doc, wall_s: float) -> None:
     """The last line: how long the report took, and the versions."""
     doc.footer = (f"Report generated in {wall_s:.1f} s by jaxguide "
-                  f"{_version()} (Python {platform.python_version()}).")
+                  f"{__version__} (Python {platform.python_version()}).")
 

@@ -3,8 +3,9 @@
 :func:`compute_summary` loads nothing itself (it takes a
 :class:`jaxguide.study.rundir.Run`), re-simulates what the report needs
 (the worst engagements, the sensitivities' engagement, the hold-out samples, and
-convergence times only where the streamed ``t_settle`` does not answer) and returns a :class:`ReportSummary`; its :meth:`~ReportSummary.as_dict`
-is ``summary.json`` (with DataFrames where the file holds tables).
+convergence times only where the streamed ``t_settle`` does not answer) as its
+:class:`ReportOptions` ask and returns a :class:`ReportSummary`, whose
+:meth:`~ReportSummary.as_dict` is ``summary.json`` (DataFrames where the file holds tables).
 :mod:`jaxguide.analysis.report_render` turns it into the document.
 
 A section that cannot be computed (re-simulation of a run from an older
@@ -43,10 +44,35 @@ RECOMMEND_COLUMNS = ("recommended", "cell", "n", "k", "upper", "margin_worst", "
                      "t_conv_settled", "t_conv_median", "t_conv_p90")
 
 
-def short_error(exc: BaseException) -> str:
-    """``Type: first line of the message`` (at most 200 characters of it)."""
-    msg = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {msg[0][:200] if msg else ''}"
+def _guarded(what: str, say, fn, *args):
+    """``(fn(*args), None)``, or ``(None, why)`` when re-simulating fails (the report goes on);
+    ``why``: ``Type: first line of the message`` (at most 200 characters of it)."""
+    try:
+        return fn(*args), None
+    except rs.RESIMULATION_ERRORS as exc:
+        msg = str(exc).strip().splitlines()
+        why = f"{type(exc).__name__}: {msg[0][:200] if msg else ''}"
+        say(f"report: warning: {what} failed ({why})")
+        return None, why
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportOptions:
+    """What the report computes: the keyword arguments of :func:`compute_summary` and
+    :func:`jaxguide.analysis.report.build_report`."""
+
+    worst: int = 5              # worst engagements to tabulate and re-simulate
+    holdout: int = 0            # fresh samples per recommended cell (0 = none)
+    confidence: float = stats.DEFAULT_CONFIDENCE    # level of all intervals
+    target_p: float = 1e-3      # violation probability to certify with zero failures
+    conv_samples: int = 8       # engagements per cell re-simulated for the convergence time
+    #                             when not streamed (0: left out of the recommendation)
+    conv_tol: float = SETTLE_BAND   # settling band, fraction of min(a, b)
+    holdout_cells: int = 3      # how many of the ranked Pareto cells the hold-out re-runs
+    holdout_seed: int | None = None     # seed of the hold-out (None: the run's seed + 1)
+    rerun: bool = True          # re-simulate at all (False: no trajectories, no t_conv)
+    sensitivities: bool = True  # gain sensitivities (forward mode, finite differences) of one
+    #   engagement of the top recommended cell over min(tf, 20 s); if they fail, a note
 
 
 # ====================================================================== sections
@@ -97,20 +123,18 @@ class Sensitivities:
     recommended_cell: bool
     tf: float
     dt: float
-    ss_fraction: float
     phi: float
     temperature: float
-    axis_values: dict           # grid-axis column -> value of the engagement
+    chattering_note: bool       # phi = 0: the derivative is that of the chattering sequence
     notes: list[str]
     table: pd.DataFrame         # one row per parameter: derivatives and the FD check
     long: pd.DataFrame          # tuning.gain_sensitivities' table
     wall_s: float
+    ss_fraction: float          # (not in summary.json, nor the next)
+    axis_values: dict           # grid-axis column -> value of the engagement
 
     def as_dict(self) -> dict:
-        return dict(id=self.id, cell=self.cell, recommended_cell=self.recommended_cell,
-                    tf=self.tf, dt=self.dt, phi=self.phi, temperature=self.temperature,
-                    chattering_note=self.phi == 0.0, notes=self.notes, table=self.table,
-                    long=self.long, wall_s=self.wall_s)
+        return {k: v for k, v in vars(self).items() if k not in ("ss_fraction", "axis_values")}
 
 
 @dataclasses.dataclass
@@ -120,7 +144,7 @@ class Holdout:
     table: pd.DataFrame
 
     def as_dict(self) -> dict:
-        return dict(seed=self.seed, samples=self.samples, table=self.table)
+        return dict(vars(self))
 
 
 @dataclasses.dataclass
@@ -146,12 +170,12 @@ class ReportSummary:
     window: float | None
     worst: Worst
     recommendation: Recommendation
-    sensitivities: Sensitivities | None
-    sensitivity_error: str | None      # why they failed
-    sensitivities_asked: bool
-    holdout: Holdout | None
-    holdout_error: str | None          # why it failed
-    holdout_samples: int               # per cell; 0: no hold-out section
+    sensitivities: Sensitivities | None = None
+    sensitivity_error: str | None = None   # why they failed
+    sensitivities_asked: bool = False
+    holdout: Holdout | None = None
+    holdout_error: str | None = None       # why it failed
+    holdout_samples: int = 0               # per cell; 0: no hold-out section
 
     @staticmethod
     def _section(value, error: str | None):
@@ -174,8 +198,7 @@ class ReportSummary:
 
 # ====================================================================== convergence time
 
-def with_convergence(run: Run, df: pd.DataFrame, conv_samples: int, conv_tol: float,
-                     rerun: bool, say) -> tuple[pd.DataFrame, str]:
+def with_convergence(run: Run, df: pd.DataFrame, o: ReportOptions, say) -> tuple[pd.DataFrame, str]:
     """``df`` with a ``t_conv`` column (NaN where not computed), and the definition the report
     prints.
 
@@ -184,23 +207,22 @@ def with_convergence(run: Run, df: pd.DataFrame, conv_samples: int, conv_tol: fl
     re-simulated.  Otherwise (another band, or a run directory written before ``t_settle``
     existed) ``conv_samples`` engagements per cell are re-simulated with their trajectories.
     """
+    conv_samples, conv_tol = o.conv_samples, o.conv_tol
     definition = (f"the first time after which |ε| ≤ {conv_tol:g}·min(a, b) until the end of "
                   "the run (∞ if it never settles, e.g. a non-finite run); a cell is rated by "
                   "the 90th percentile over")
     if conv_tol == SETTLE_BAND and "t_settle" in df:
         return (df.assign(t_conv=pd.to_numeric(df["t_settle"], errors="coerce")),
                 f"for every engagement (the streamed metric t_settle), {definition} its engagements")
-    if not rerun:
+    if not o.rerun:
         return df, "not computed (needs re-simulation, and re-simulation is off)"
     say(f"report: convergence time from {conv_samples} re-simulated engagement(s) per cell")
     picks = (df.groupby("cell", group_keys=False).head(conv_samples)
              if "cell" in df else df.head(conv_samples))
-    try:
-        tconv = rs.convergence_times(run, picks, conv_tol)
-    except rs.RESIMULATION_ERRORS as exc:
-        note = f"not computed: re-simulation failed ({short_error(exc)})"
-        say(f"report: warning: {note}")
-        return df, note
+    tconv, why = _guarded("convergence time: re-simulation", say, rs.convergence_times, run,
+                          picks, conv_tol)
+    if why is not None:
+        return df, f"not computed: re-simulation failed ({why})"
     df = df.assign(t_conv=np.nan)
     df.loc[tconv.index, "t_conv"] = tconv
     return df, (f"for {conv_samples} re-simulated engagement(s) per cell (its first samples), "
@@ -226,12 +248,9 @@ def provenance_rows(run: Run) -> pd.DataFrame:
             meta["last_invocation"] = inv[-1]
     items = dict(flat(meta))
     items.setdefault("engagements (results rows)", len(run.df))
-    rows = []
-    for k, v in items.items():
-        if isinstance(v, (list, tuple)):
-            v = ", ".join(str(x) for x in v) if len(v) <= 12 else f"{len(v)} items"
-        rows.append(dict(field=k, value=v))
-    return pd.DataFrame(rows)
+    short = lambda v: ((", ".join(map(str, v)) if len(v) <= 12 else f"{len(v)} items")  # noqa: E731
+                       if isinstance(v, (list, tuple)) else v)
+    return pd.DataFrame([dict(field=k, value=short(v)) for k, v in items.items()])
 
 
 def study_text(run: Run) -> str:
@@ -257,10 +276,9 @@ def overall_summary(df: pd.DataFrame, cells: pd.DataFrame, confidence: float,
     the zero-failure certification (``cells_meeting``) is claimed only for
     i.i.d. draws: for LHS / Sobol it is None and ``note`` says why.
     """
-    overall = dict(interval(df, confidence, design), confidence=float(confidence),
-                   sampler=design.sampler)
     nv, nf = status_counts(df)
-    overall.update(n_violated=nv, n_nonfinite=nf)
+    overall = dict(interval(df, confidence, design), confidence=float(confidence),
+                   sampler=design.sampler, n_violated=nv, n_nonfinite=nf)
     n_cert = stats.samples_to_certify(target_p, confidence)
     iid = design.sampler == "random"
     cert = dict(target_p=target_p, confidence=confidence, zero_failure_samples=n_cert,
@@ -273,13 +291,13 @@ def overall_summary(df: pd.DataFrame, cells: pd.DataFrame, confidence: float,
     return overall, cert
 
 
-def figure_cells(run: Run, df: pd.DataFrame, confidence,
+def figure_cells(run: Run, df: pd.DataFrame, cells: pd.DataFrame, confidence,
                  design: Design = IID) -> tuple[list[str], pd.DataFrame, str]:
-    """(axes used, cell table for figures, note): at most three axes; more are pooled."""
+    """(axes used, cell table for figures, note): at most three axes (``cells``, the run's
+    cell table, when it has no more); more are pooled."""
     axes = run.axes
     if len(axes) <= 3:
-        return axes, attach_axes(cell_table(df, confidence=confidence, design=design), df,
-                                 axes), ""
+        return axes, cells, ""
     used = axes[:3]
     cells = cell_table(df, by=used, confidence=confidence, design=design)
     note = (f"The study has {len(axes)} grid axes; the grid figures show {', '.join(used)} "
@@ -302,10 +320,11 @@ def _worst_group(run: Run, title: str, wdf: pd.DataFrame, mdf: pd.DataFrame | No
         stored = table["margin_min"].to_numpy(float)
         diff = np.abs(rm - stored)
         tol = 1e-3 * np.maximum(1.0, np.abs(stored))
-        for rec, v, d, t_ in zip(records, rm, diff, tol):
+        for rec, v, s_, d, t_ in zip(records, rm, stored, diff, tol):
             rec["rerun_margin_min"] = float(v)
-            rec["rerun_matches"] = bool(d <= t_) if np.isfinite(d) else bool(np.isnan(v) == np.isnan(d))
-        n_bad = sum(1 for rec in records if rec["rerun_matches"] is False)
+            # equal infinities and two NaNs match; a NaN against a number does not
+            rec["rerun_matches"] = bool(d <= t_ or v == s_ or (np.isnan(v) and np.isnan(s_)))
+        n_bad = sum(not rec["rerun_matches"] for rec in records)
     return WorstGroup(title, wdf, table, records, n_bad)
 
 
@@ -316,24 +335,21 @@ def compute_worst(run: Run, df: pd.DataFrame, n: int, rerun: bool, say) -> Worst
     for dt), the worst ``n`` *finite* engagements follow too: those are the
     safety failures of the law itself.
     """
-    groups = [("smallest margin_min (non-finite first)", worst_engagements(df, n))]
-    nonf = nonfinite_mask(df)
-    if groups[0][1].get("nonfinite", pd.Series(dtype=bool)).astype(bool).any() and (~nonf).any():
+    first, nonf = worst_engagements(df, n), nonfinite_mask(df)
+    if not len(first):
+        return Worst([], False, None, {})
+    groups = [("smallest margin_min (non-finite first)", first)]
+    if nonf[first.index].any() and (~nonf).any():
         groups.append(("finite engagements with the smallest margin_min",
                        worst_engagements(df[~nonf], n)))
-    if not len(groups[0][1]):
-        return Worst([], False, None, {})
     union = pd.concat([g for _, g in groups])
     union = union[~union.index.duplicated()]
-    trajs, mdf, error = {}, None, None
+    mdf, trajs, error = None, {}, None
     if rerun:
         say(f"report: re-simulating the {len(union)} worst engagement(s)")
-        try:
-            mdf, tr = rs.simulate_rows(run, union)
-            trajs = dict(zip(union.index, tr))
-        except rs.RESIMULATION_ERRORS as exc:
-            error = short_error(exc)
-            say(f"report: warning: re-simulation failed ({error})")
+        res, error = _guarded("re-simulation", say, rs.simulate_rows, run, union)
+        if res is not None:
+            mdf, trajs = res[0], dict(zip(union.index, res[1]))
     return Worst([_worst_group(run, t, w, mdf) for t, w in groups], mdf is not None, error, trajs)
 
 
@@ -350,28 +366,20 @@ def compute_recommendation(run: Run, cells: pd.DataFrame) -> Recommendation:
 
 # ====================================================================== sensitivities
 
-def sensitivity_engagement(run: Run, df: pd.DataFrame, cells: pd.DataFrame,
-                           tf_max: float = SENS_TF_MAX):
+def sensitivity_engagement(run: Run, df: pd.DataFrame, recommended_cells: list):
     """(row, params, config, cell, recommended) of the engagement whose gain sensitivities the
     report shows: the first engagement (lowest id) of the top recommended cell (else of
     the first cell), one engagement's parameters (scalar leaves, the current float dtype)
-    and the run's config shortened to min(tf, tf_max), without trajectory recording."""
-    recommended = False
-    cell = None
-    if "cell" in df and len(cells):
-        ranked, _ = ranked_recommendation(cells)
-        rec = ranked.loc[ranked["recommended"], "cell"].tolist() if len(ranked) else []
-        if rec:
-            cell, recommended = rec[0], True
-        else:
-            cell = sorted(df["cell"].unique())[0]
+    and the run's config shortened to min(tf, SENS_TF_MAX), without trajectory recording."""
+    cell, recommended, sub = None, False, df
+    if "cell" in df:
+        recommended = bool(recommended_cells)
+        cell = recommended_cells[0] if recommended else sorted(df["cell"].unique())[0]
         sub = df[df["cell"] == cell]
-    else:
-        sub = df
     row = sub.sort_values("id").iloc[[0]] if "id" in sub else sub.iloc[[0]]
     params = jax.tree_util.tree_map(lambda x: x[0], params_from_table(row))
     cfg = rs.run_config(run)
-    n = max(1, int(round(min(cfg.tf, float(tf_max)) / cfg.dt)))
+    n = max(1, int(round(min(cfg.tf, SENS_TF_MAX) / cfg.dt)))
     cfg = dataclasses.replace(cfg, n_steps=n, save_stride=None)
     return row.iloc[0], params, cfg, cell, recommended
 
@@ -409,13 +417,13 @@ def _sensitivity_notes(phi: float, random_inputs: bool) -> list[str]:
     return notes
 
 
-def compute_sensitivities(run: Run, df: pd.DataFrame, cells: pd.DataFrame, say,
-                          tf_max: float = SENS_TF_MAX, temperature: float = 0.05) -> Sensitivities:
+def compute_sensitivities(run: Run, df: pd.DataFrame, recommended_cells: list, say,
+                          temperature: float = 0.05) -> Sensitivities:
     """∂(margin_min, eps_ss)/∂θ of one engagement (forward mode, float64) with central
     differences (:func:`jaxguide.analysis.tuning.gain_sensitivities`)."""
     t0 = time.perf_counter()
     with jax.enable_x64(True):   # params built inside: float64 leaves, FD meaningful
-        row, params, cfg, cell, recommended = sensitivity_engagement(run, df, cells, tf_max)
+        row, params, cfg, cell, recommended = sensitivity_engagement(run, df, recommended_cells)
         phi = float(np.asarray(params.gains.phi))
         say(f"report: gain sensitivities of engagement {int(row['id'])} (cell {cell}), "
             f"{cfg.tf:g} s")
@@ -425,90 +433,76 @@ def compute_sensitivities(run: Run, df: pd.DataFrame, cells: pd.DataFrame, say,
                                          checkpoint=False)
     return Sensitivities(
         id=int(row["id"]), cell=None if cell is None else int(cell), recommended_cell=recommended,
-        tf=float(cfg.tf), dt=float(cfg.dt), ss_fraction=float(cfg.ss_fraction), phi=phi,
-        temperature=temperature, axis_values={a: row[a] for a in run.axes if a in row},
-        notes=_sensitivity_notes(phi, bool(cfg.random_inputs)), table=_sensitivity_table(sens),
-        long=sens, wall_s=round(time.perf_counter() - t0, 3))
+        tf=float(cfg.tf), dt=float(cfg.dt), phi=phi, temperature=temperature,
+        chattering_note=phi == 0.0, notes=_sensitivity_notes(phi, bool(cfg.random_inputs)),
+        table=_sensitivity_table(sens), long=sens, wall_s=round(time.perf_counter() - t0, 3),
+        ss_fraction=float(cfg.ss_fraction), axis_values={a: row[a] for a in run.axes if a in row})
 
 
 # ====================================================================== hold-out
 
-def compute_holdout(run: Run, recommended_cells: list, n: int, n_cells: int, seed,
-                    confidence: float, say, run_cells: pd.DataFrame,
-                    design: Design = IID) -> Holdout:
-    """``n`` fresh samples (seed: the run's + 1 unless given) of the top ``n_cells``
-    recommended cells, with exact intervals beside the selection run's bound."""
-    cells = recommended_cells[:n_cells]
-    seed = seed if seed is not None else rs.run_seed(run) + 1
+HOLDOUT_COLUMNS = ("n", "k", "n_nonfinite", "method", "p_hat", "ci_lo", "ci_hi", "upper",
+                   "margin_worst")
+
+
+def compute_holdout(run: Run, o: ReportOptions, recommended_cells: list, say,
+                    run_cells: pd.DataFrame, design: Design = IID) -> Holdout:
+    """``o.holdout`` fresh samples (seed: the run's + 1 unless ``o.holdout_seed``) of the top
+    ``o.holdout_cells`` recommended cells, with exact intervals beside the selection run's bound."""
+    cells, n = recommended_cells[:o.holdout_cells], o.holdout
+    seed = o.holdout_seed if o.holdout_seed is not None else rs.run_seed(run) + 1
     say(f"report: hold-out, {n} fresh samples (seed {seed}) for cell(s) {cells}")
     values = [run.df.loc[run.df["cell"] == cell, run.axes].iloc[0].to_dict() if run.axes else {}
               for cell in cells]
     rows = []
     for cell, vals, res in zip(cells, values, rs.holdout_runs(run, values, n, seed)):
-        a = aggregate(res, confidence, design)
-        same = run_cells.loc[run_cells["cell"] == cell]
-        rows.append(dict(cell=cell, **vals, n=a["n"], k=a["k"], n_nonfinite=a["n_nonfinite"],
-                         method=a["method"], p_hat=a["p_hat"], ci_lo=a["ci_lo"], ci_hi=a["ci_hi"], upper=a["upper"],
-                         margin_worst=a["margin_worst"],
-                         **{"upper (selection run)": float(same["upper"].iloc[0]) if len(same) else math.nan}))
+        a = aggregate(res, o.confidence, design)
+        same = run_cells.loc[run_cells["cell"] == cell, "upper"]
+        rows.append(dict(cell=cell, **vals, **{c: a[c] for c in HOLDOUT_COLUMNS},
+                         **{"upper (selection run)": float(same.iloc[0]) if len(same) else math.nan}))
     return Holdout(seed, n, pd.DataFrame(rows))
 
 
 # ====================================================================== the summary
 
-def _guarded(what: str, say, fn, *args):
-    """``(fn(*args), None)``, or ``(None, why)`` when re-simulating fails (the report goes on)."""
-    try:
-        return fn(*args), None
-    except rs.RESIMULATION_ERRORS as exc:
-        why = short_error(exc)
-        say(f"report: warning: {what} failed ({why})")
-        return None, why
-
-
-def compute_summary(run: Run, worst: int = 5, holdout: int = 0, *,
-                    confidence: float = stats.DEFAULT_CONFIDENCE, target_p: float = 1e-3,
-                    conv_samples: int = 8, conv_tol: float = SETTLE_BAND, holdout_cells: int = 3,
-                    holdout_seed: int | None = None, rerun: bool = True,
-                    sensitivities: bool = True,
-                    say: Callable[[str], None] = lambda *_: None,
-                    before_long_runs: Callable[[ReportSummary], None] | None = None) -> ReportSummary:
-    """Every number of the report of ``run`` (arguments: :func:`jaxguide.analysis.report.build_report`).
+def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
+                    before_long_runs: Callable[[ReportSummary], None] | None = None,
+                    **options) -> ReportSummary:
+    """Every number of the report of ``run``; ``options``: the fields of :class:`ReportOptions`.
 
     ``before_long_runs`` is called with the summary so far (everything but the gain
     sensitivities and the hold-out, whose sections it leaves out) before those two are
     computed: the report draws its figures meanwhile."""
+    o = ReportOptions(**options)
     df, conv_note = run.df.copy(), "not computed"
-    if conv_samples > 0 and len(df):
-        df, conv_note = with_convergence(run, df, conv_samples, conv_tol, rerun, say)
+    if o.conv_samples > 0 and len(df):
+        df, conv_note = with_convergence(run, df, o, say)
     design = Design.of(run.study, run.meta)
-    cells = attach_axes(cell_table(df, confidence=confidence, design=design), df, run.axes)
-    overall, cert = overall_summary(df, cells, confidence, target_p, design)
-    fig_axes, fcells, pool_note = figure_cells(run, df, confidence, design)
+    cells = attach_axes(cell_table(df, confidence=o.confidence, design=design), df, run.axes)
+    overall, cert = overall_summary(df, cells, o.confidence, o.target_p, design)
+    fig_axes, fcells, pool_note = figure_cells(run, df, cells, o.confidence, design)
     window = window_start(run)
     rec = compute_recommendation(run, cells)
     so_far = ReportSummary(
-        run=run, df=df, confidence=confidence, target_p=target_p, conv_note=conv_note,
+        run=run, df=df, confidence=o.confidence, target_p=o.target_p, conv_note=conv_note,
         cells=cells, overall=overall, certification=cert,
-        zero_failure_upper=(stats.upper_bound_zero(overall["n"], confidence)
+        zero_failure_upper=(stats.upper_bound_zero(overall["n"], o.confidence)
                             if overall["k"] == 0 and overall["certifiable"] else None),
-        certify_table=pd.DataFrame([{"target": f"{p:g}", "zero-failure n": stats.samples_to_certify(p, confidence)}
+        certify_table=pd.DataFrame([{"target": f"{p:g}",
+                                     "zero-failure n": stats.samples_to_certify(p, o.confidence)}
                                     for p in CERTIFY_TARGETS]),
         provenance=provenance_rows(run), study_text=study_text(run) if run.study else "",
         figure_axes=fig_axes, figure_cells=fcells, pool_note=pool_note,
-        ss=ss_verdict(df, window), window=window, worst=compute_worst(run, df, worst, rerun, say),
-        recommendation=rec, sensitivities=None, sensitivity_error=None, sensitivities_asked=False,
-        holdout=None, holdout_error=None, holdout_samples=0)
+        ss=ss_verdict(df, window), window=window,
+        worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec)
     if before_long_runs is not None:
         before_long_runs(so_far)
-    sens_asked = bool(sensitivities and len(df))
-    sens, sens_err = (_guarded("gain sensitivities", say, compute_sensitivities, run, df, cells, say)
-                      if sens_asked else (None, None))
-    hold_asked = holdout > 0 and bool(rec.recommended_cells)
-    hold, hold_err = (_guarded("hold-out", say, compute_holdout, run, rec.recommended_cells,
-                               holdout, holdout_cells, holdout_seed, confidence, say, cells,
-                               design)
-                      if hold_asked else (None, None))
+    sens_asked = bool(o.sensitivities and len(df))
+    sens, sens_err = (_guarded("gain sensitivities", say, compute_sensitivities, run, df,
+                               rec.recommended_cells, say) if sens_asked else (None, None))
+    hold_asked = o.holdout > 0 and bool(rec.recommended_cells)
+    hold, hold_err = (_guarded("hold-out", say, compute_holdout, run, o, rec.recommended_cells,
+                               say, cells, design) if hold_asked else (None, None))
     return dataclasses.replace(
         so_far, sensitivities=sens, sensitivity_error=sens_err, sensitivities_asked=sens_asked,
-        holdout=hold, holdout_error=hold_err, holdout_samples=int(holdout) if hold_asked else 0)
+        holdout=hold, holdout_error=hold_err, holdout_samples=o.holdout if hold_asked else 0)

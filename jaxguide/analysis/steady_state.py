@@ -22,8 +22,8 @@ from jaxguide.study.rundir import Run
 
 def window_start(run: Run) -> float | None:
     """Start of the ε_ss averaging window, (1 − ss_fraction)·tf, from meta.json or the study."""
-    tf = run.meta.get("tf", (run.study.get("sim") or {}).get("tf"))
-    frac = run.meta.get("ss_fraction", (run.study.get("sim") or {}).get("ss_fraction", 0.2))
+    sim = run.study.get("sim") or {}
+    tf, frac = run.meta.get("tf", sim.get("tf")), run.meta.get("ss_fraction", sim.get("ss_fraction", 0.2))
     try:
         return (1.0 - float(frac)) * float(tf)
     except (TypeError, ValueError):
@@ -51,8 +51,8 @@ def reaching_time_estimate(df: pd.DataFrame) -> np.ndarray:
         return np.where(rate > 0, alpha0 / np.where(rate > 0, rate, 1.0), np.inf)
 
 
-_BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed", "printed_fail_cells"),
-           ("ss_bound_corrected_holds", "ss_bound_corrected", "corrected", "corrected_fail_cells"))
+_BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed"),
+           ("ss_bound_corrected_holds", "ss_bound_corrected", "corrected"))
 
 
 def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
@@ -66,24 +66,24 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
     window was empty, ``ss_fraction × n_steps < 1``: counted apart, neither
     holding nor failing), and the counts of zero / undefined bounds.
     """
-    finite = ~nonfinite_mask(df)
-    evaluated = ss_evaluated(df)
+    finite, evaluated = ~nonfinite_mask(df), ss_evaluated(df)
+    not_evaluated = int((finite & ~evaluated).sum())
     settled = pd.Series(True, index=df.index)
     if window is not None:
         settled = pd.Series(reaching_time_estimate(df) < window, index=df.index)
     table, out = [], {}
-    for col, bcol, label, key in _BOUNDS:
+    for col, bcol, label in _BOUNDS:
+        key = f"{label}_fail_cells"
         if col not in df:
             out[key] = []
             continue
         bound = pd.to_numeric(df[bcol], errors="coerce") if bcol in df else pd.Series(0.0, index=df.index)
         applicable = evaluated & bound.notna()
         holds = df.loc[applicable, col].astype(bool)
+        frac = float(holds.mean()) if len(holds) else None
         row = {"bound": label, "finite engagements": int(finite.sum()),
-               "not evaluated": int((finite & ~evaluated).sum()),
-               "bound defined": int(applicable.sum()),
-               "fraction holds": float(holds.mean()) if len(holds) else math.nan,
-               "fails": int((~holds).sum())}
+               "not evaluated": not_evaluated, "bound defined": int(applicable.sum()),
+               "fraction holds": math.nan if frac is None else frac, "fails": int((~holds).sum())}
         if window is not None:
             h2 = df.loc[applicable & settled, col].astype(bool)
             row["reached before window"] = int(len(h2))
@@ -92,9 +92,9 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
         table.append(row)
         bad = df.loc[applicable][~holds]
         out[key] = sorted(int(c) for c in bad["cell"].unique()) if "cell" in bad else []
-        out[f"{label}_holds_fraction"] = float(holds.mean()) if len(holds) else None
+        out[f"{label}_holds_fraction"] = frac
     out["table"] = table
-    out["not_evaluated"] = int((finite & ~evaluated).sum())
+    out["not_evaluated"] = not_evaluated
     if window is not None:
         out["window_start_s"] = window
         out["not_reached"] = int((finite & ~settled).sum())

@@ -1,9 +1,5 @@
-"""jaxguide report RUN_DIR: statistical safety report of a sweep run.
-
-Writes report.html (self-contained: images embedded, opens offline),
-report.md with its PNGs in figures/, and summary.json into --out (default
-RUN_DIR/report).  See jaxguide.analysis.report.
-"""
+"""jaxguide report RUN_DIR: statistical safety report of a sweep run
+(:func:`jaxguide.analysis.report.build_report`)."""
 
 from __future__ import annotations
 
@@ -28,15 +24,13 @@ def cmd_report(args) -> int:
     checks.check_out("--out", args.out if args.out is not None else run_dir / "report")
     from jaxguide.analysis import report  # lazy: keeps --help and argument errors fast
 
-    summary = report.build_report(run_dir, args.out, worst=worst, holdout=holdout,
-                                  confidence=args.confidence, target_p=args.target_p,
-                                  conv_samples=conv,
-                                  **({} if args.conv_tol is None else {"conv_tol": args.conv_tol}),
-                                  holdout_cells=cells,
-                                  holdout_seed=args.holdout_seed, rerun=not args.no_rerun,
-                                  sensitivities=not args.no_sensitivities,
-                                  fig_format=args.format, figure_helpers=None,
-                                  progress=None if args.quiet else report.phase_progress())
+    summary = report.build_report(
+        run_dir, args.out, worst=worst, holdout=holdout, confidence=args.confidence,
+        target_p=args.target_p, conv_samples=conv, holdout_cells=cells,
+        holdout_seed=args.holdout_seed, rerun=not args.no_rerun,
+        sensitivities=not args.no_sensitivities, fig_format=args.format, figure_helpers=None,
+        progress=None if args.quiet else report.PhaseBars(),
+        **({} if args.conv_tol is None else {"conv_tol": args.conv_tol}))
     o = summary["overall"]
     print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
           f"{args.confidence:.0%} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
