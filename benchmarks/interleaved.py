@@ -4,6 +4,7 @@
     python -m benchmarks.interleaved --set tile --batch 10000 --tf 5 --reps 3   # tile (chunk) size sweep
     python -m benchmarks.interleaved --set step --batch 10000 --tf 5 --reps 3   # unroll, XLA CPU options
     python -m benchmarks.interleaved --set peers --batch 10000 --tf 30 --reps 2 [--x64]  # vs numba, NumPy
+    BASE=DIR python -m benchmarks.interleaved --set fusion --batch 10000 --tf 30 --reps 3  # vs a tree
 
 Each repetition runs every variant of the set once, in turn, each in its own
 process (``jaxguide bench --json``), so a shared, loaded machine slows all
@@ -36,10 +37,13 @@ _UNROLL = ("import jax\n_scan = jax.lax.scan\n"
            "jax.lax.scan = scan\n")
 
 
-def _v(flags: str = "", args=(), prelude: str = "", peer: str = "", peer_steps: int = 0) -> dict:
+def _v(flags: str = "", args=(), prelude: str = "", peer: str = "", peer_steps: int = 0,
+       base: bool = False) -> dict:
     """A variant; ``peer``: a peer of benchmarks/peers/ instead of jaxguide (its worker in
-    benchmarks.throughput), for at most ``peer_steps`` steps (the rate does not depend on it)."""
-    return dict(flags=flags, args=list(args), prelude=prelude, peer=peer, peer_steps=peer_steps)
+    benchmarks.throughput), for at most ``peer_steps`` steps (the rate does not depend on it);
+    ``base``: jaxguide of the tree in ``$BASE`` (e.g. ``git archive REV | tar -x -C DIR``)."""
+    return dict(flags=flags, args=list(args), prelude=prelude, peer=peer, peer_steps=peer_steps,
+                base=base)
 
 
 #: set -> {variant name: variant}; the first variant of a set is its reference.
@@ -55,6 +59,10 @@ SETS = {
     "sched": {"tile_batch": _v(args=("--chunk", "1000000")),
               "tile_batch_sched": _v("--xla_cpu_enable_concurrency_optimized_scheduler=true",
                                      ("--chunk", "1000000"))},
+    # the step's formulation (fewer loops per step) against the tree in $BASE, both tiles
+    "fusion": {"before": _v(base=True), "after": _v(),
+               "before_tile_batch": _v(args=("--chunk", "1000000"), base=True),
+               "after_tile_batch": _v(args=("--chunk", "1000000"))},
     # the release targets: jaxguide (as shipped: the CLI's defaults) against the peers
     "peers": {"jaxguide": _v(), "jaxguide_tile_batch": _v(args=("--chunk", "1000000")),
               "numba": _v(peer="numba", peer_steps=3000),
@@ -86,7 +94,11 @@ def bench(batch: int, tf: float, variant: dict, repeats: int, x64: bool = False)
         code = variant["prelude"] + "import sys\nfrom jaxguide import cli\nsys.exit(cli.main(sys.argv[1:]))\n"
         cmd = ["-c", code, "bench", "--batch", str(batch), "--tf", repr(tf), "--repeats", str(repeats),
                "--json", *variant["args"], *(["--x64"] if x64 else [])]
-    r = subprocess.run([sys.executable, *cmd], env=env, cwd=ROOT, capture_output=True, text=True,
+    root = ROOT
+    if variant.get("base"):
+        root = Path(os.environ["BASE"]).resolve()
+        env["PYTHONPATH"] = str(root)
+    r = subprocess.run([sys.executable, *cmd], env=env, cwd=root, capture_output=True, text=True,
                        timeout=1800)
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     res = json.loads(line[-1]) if line else {"error": r.stderr[-500:]}
@@ -129,6 +141,7 @@ def table(name: str, variants: dict, rows: list, args) -> list[str]:
                          f"{statistics.median(r['compile_s'] for r in xs):.1f} |")
     lines += ["", "Variants: " + "; ".join(f"`{v}`: XLA_FLAGS=`{d['flags']}` args=`{' '.join(d['args'])}`"
                                           + (" (prelude: time scan unrolled)" if d["prelude"] else "")
+                                          + (f" (tree {os.environ.get('BASE')})" if d.get("base") else "")
                                           for v, d in variants.items())]
     return lines
 
@@ -146,6 +159,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = ap.parse_args(argv)
     variants = SETS[args.set]
+    if any(v["base"] for v in variants.values()) and not os.path.isdir(os.environ.get("BASE", "")):
+        ap.error(f"--set {args.set} compares with the tree in $BASE: set BASE to a directory "
+                 "holding it (e.g. git archive REV | tar -x -C DIR)")
     if args.only:
         variants = {k: variants[k] for k in args.only.split(",")}
     out = Path(args.out)

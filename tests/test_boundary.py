@@ -113,7 +113,7 @@ def test_update_sets_violated_exactly_on_the_range_bounds(dtype, jit):
             assert bool(acc.violated) is want, (repr(r), repr(eps))
             assert bool(np.isnan(float(acc.t_violation))) is (not want)
             # margin_min = min(b - eps, eps + a) is exactly 0 on a bound, > 0 inside
-            assert (float(acc.margin_min) <= 0.0) is want
+            assert (float(acc.margin_min(_bounds(dtype))) <= 0.0) is want
 
 
 @pytest.mark.parametrize("dtype", DTYPES)

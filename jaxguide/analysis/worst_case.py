@@ -39,7 +39,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pandas as pd
 
 from jaxguide.model import metrics
@@ -118,7 +117,7 @@ def rollout(params_soa: EngagementParams, config: SimConfig, temperature: float 
         body = jax.checkpoint(body)
     (inner, lse), _ = jax.lax.scan(body, (carry0, terms(carry0[0])),
                                    jnp.arange(config.n_steps, dtype=jnp.int32))
-    return -T * lse, metrics.finalize(inner[2])
+    return -T * lse, metrics.finalize(inner[2], bounds)
 
 
 @functools.partial(jax.jit, static_argnames=("config", "temperature"))
@@ -194,6 +193,7 @@ def gradient_search(params, config, starts: int = 16, iters: int = 30, lr: float
     else:
         raise ValueError(f"init: unknown {init!r}; allowed: uniform, vertices")
     theta = jnp.asarray(th0, jnp.result_type(float))
+    import optax  # lazy: the sweep and the report import this module, only searches need optax (0.25 s)
     opt = optax.adam(lr, **ADAM)
     state = opt.init(theta)
     best, best_u, hist, n_viol = np.inf, None, [], 0

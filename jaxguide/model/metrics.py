@@ -34,11 +34,15 @@ SETTLE_BAND = 0.1
 
 
 class Accumulator(NamedTuple):
+    """The scan carry of the metrics: one (batch,) array per field, each updated by its own
+    loop over the batch every step, so a metric that follows from others is derived in
+    :func:`finalize` instead of carried: ``violated`` is ``t_violation`` not NaN, and
+    ``margin_min`` is ``min(b − eps_max, eps_min + a)`` (bit for bit: x ↦ b − x and
+    x ↦ x + a round monotonically, so the minimum over time commutes with them)."""
+
     eps_min: jnp.ndarray
     eps_max: jnp.ndarray
-    margin_min: jnp.ndarray
     r_min: jnp.ndarray
-    violated: jnp.ndarray
     t_violation: jnp.ndarray
     ss_sum: jnp.ndarray
     ss_count: jnp.ndarray
@@ -51,17 +55,24 @@ class Accumulator(NamedTuple):
     v_err_last: jnp.ndarray
     t_settle: jnp.ndarray
 
+    @property
+    def violated(self):
+        """ε left (−a, b) at a sample: the first such time is recorded."""
+        return ~jnp.isnan(self.t_violation)
+
+    def margin_min(self, bounds: Bounds):
+        """min over the samples of min(b − ε, ε + a)."""
+        return jnp.minimum(bounds.b - self.eps_max, self.eps_min + bounds.a)
+
 
 def init(r, bounds: Bounds, v_err) -> Accumulator:
     """Accumulator holding the t = 0 sample."""
     eps = r - bounds.r_d
     zero = jnp.zeros_like(eps)
-    out = _outside(eps, bounds)
     settled = _in_settle_band(eps, bounds)
-    return Accumulator(eps, eps, jnp.minimum(bounds.b - eps, eps + bounds.a), r, out,
-                       jnp.where(out, zero, jnp.nan), zero, jnp.zeros(jnp.shape(eps), jnp.int32),
-                       zero, zero, zero, zero, ~jnp.isfinite(eps), eps, v_err,
-                       jnp.where(settled, zero, jnp.inf))
+    return Accumulator(eps, eps, r, jnp.where(_outside(eps, bounds), zero, jnp.nan), zero,
+                       jnp.zeros(jnp.shape(eps), jnp.int32), zero, zero, zero, zero,
+                       ~jnp.isfinite(eps), eps, v_err, jnp.where(settled, zero, jnp.inf))
 
 
 def _in_settle_band(eps, bounds: Bounds):
@@ -82,9 +93,11 @@ def update(acc: Accumulator, t, r, v_err, cmd: Command, bounds: Bounds, dt,
     """
     eps = r - bounds.r_d
     finite = jnp.isfinite(eps) & jnp.isfinite(v_err) & jnp.isfinite(cmd.J)
-    go = active & finite & ~acc.nonfinite
-    out = _outside(eps, bounds)
-    first = go & out & ~acc.violated
+    nonfinite = acc.nonfinite | (active & ~finite)
+    # Every field below is its own loop over the batch (XLA's CPU fusion has one output per
+    # loop) and copies cheap producers into each; written with the new ``nonfinite`` (itself
+    # a field, so stored once) they read it instead of redoing the finiteness test of the state.
+    go = active & ~nonfinite            # = active & finite & ~acc.nonfinite
 
     def upd(old, new):
         return jnp.where(go, new, old)
@@ -92,36 +105,34 @@ def update(acc: Accumulator, t, r, v_err, cmd: Command, bounds: Bounds, dt,
     return Accumulator(
         eps_min=upd(acc.eps_min, jnp.minimum(acc.eps_min, eps)),
         eps_max=upd(acc.eps_max, jnp.maximum(acc.eps_max, eps)),
-        margin_min=upd(acc.margin_min, jnp.minimum(acc.margin_min,
-                                                   jnp.minimum(bounds.b - eps, eps + bounds.a))),
         r_min=upd(acc.r_min, jnp.minimum(acc.r_min, r)),
-        violated=acc.violated | (go & out),
-        t_violation=jnp.where(first, t, acc.t_violation),
+        t_violation=jnp.where(go & _outside(eps, bounds) & jnp.isnan(acc.t_violation), t,
+                              acc.t_violation),
         ss_sum=upd(acc.ss_sum, acc.ss_sum + jnp.where(in_ss_window, jnp.abs(eps), 0.0)),
         ss_count=acc.ss_count + (go & in_ss_window).astype(jnp.int32),
         a_r_peak=upd(acc.a_r_peak, jnp.maximum(acc.a_r_peak, jnp.abs(cmd.a_r))),
         a_gamma_peak=upd(acc.a_gamma_peak, jnp.maximum(acc.a_gamma_peak, jnp.abs(cmd.a_gamma))),
         a_chi_peak=upd(acc.a_chi_peak, jnp.maximum(acc.a_chi_peak, jnp.abs(cmd.a_chi))),
         effort=upd(acc.effort, acc.effort + cmd.J * dt),
-        nonfinite=acc.nonfinite | (active & ~finite),
+        nonfinite=nonfinite,
         eps_last=upd(acc.eps_last, eps),
         v_err_last=upd(acc.v_err_last, v_err),
         # outside the band: not settled (yet); first sample back inside: the candidate time;
         # a non-finite state never settles
-        t_settle=jnp.where(active & ~finite, jnp.inf, upd(acc.t_settle, jnp.where(
+        t_settle=jnp.where(nonfinite, jnp.inf, upd(acc.t_settle, jnp.where(
             _in_settle_band(eps, bounds), jnp.minimum(acc.t_settle, t), jnp.inf))),
     )
 
 
-def finalize(acc: Accumulator) -> dict:
-    """The metric dict (names in :data:`METRIC_NAMES`)."""
+def finalize(acc: Accumulator, bounds: Bounds) -> dict:
+    """The metric dict (names in :data:`METRIC_NAMES`) of the run with these ``bounds``."""
     return dict(
         eps_min=acc.eps_min, eps_max=acc.eps_max, eps_final=acc.eps_last,
         # an empty window (ss_fraction·n_steps < 1, or non-finite before it) is undefined
         eps_ss=jnp.where(acc.ss_count > 0,
                          acc.ss_sum / jnp.maximum(acc.ss_count, 1).astype(acc.ss_sum.dtype),
                          jnp.nan),
-        violated=acc.violated, t_violation=acc.t_violation, margin_min=acc.margin_min,
+        violated=acc.violated, t_violation=acc.t_violation, margin_min=acc.margin_min(bounds),
         r_min=acc.r_min, v_err_final=acc.v_err_last, a_r_peak=acc.a_r_peak,
         a_gamma_peak=acc.a_gamma_peak, a_chi_peak=acc.a_chi_peak, effort=acc.effort,
         nonfinite=acc.nonfinite, t_settle=acc.t_settle,

@@ -110,7 +110,7 @@ def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
     if config.save_stride:
         first = _record(jnp.zeros_like(params.bounds.r_d), carry0[0], carry0[1])
         traj = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, recs)
-    return metrics.finalize(acc), traj
+    return metrics.finalize(acc, params.bounds), traj
 
 
 def to_soa(params: EngagementParams) -> EngagementParams:
