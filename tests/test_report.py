@@ -316,8 +316,8 @@ def test_summary_numbers_without_rendering(run_dir, built):
 
 
 def test_figures_are_drawn_before_the_long_runs_and_once_each(run_dir, tmp_path, monkeypatch):
-    """The report hands every figure to its writer before the gain sensitivities and the
-    hold-out run (so helpers draw them meanwhile), and each file exactly once."""
+    """With a helper process, the report hands every figure to it before the gain
+    sensitivities and the hold-out run (so it draws them meanwhile), and each file once."""
     from jaxguide.analysis import plots, report_summary
 
     written, at_long_runs = [], []
@@ -327,7 +327,8 @@ def test_figures_are_drawn_before_the_long_runs_and_once_each(run_dir, tmp_path,
     monkeypatch.setattr(report_summary, "compute_holdout",
                         lambda *a, **k: (at_long_runs.append(list(written)), real_holdout(*a, **k))[1])
     summary = report.build_report(run_dir, tmp_path, worst=1, holdout=3, holdout_cells=1,
-                                  conv_samples=0, sensitivities=False, progress=None)
+                                  conv_samples=0, sensitivities=False, progress=None,
+                                  figure_helpers=1)
     assert summary["holdout"]["samples"] == 3 and len(at_long_runs) == 1
     assert len(written) == len(set(written)) > 5
     assert at_long_runs[0] == written

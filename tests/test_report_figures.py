@@ -69,15 +69,23 @@ def _line_figures(n: int) -> list:
     return figs
 
 
-def test_save_figures_with_a_helper_process_writes_the_same_bytes(tmp_path):
+N_FIGURES = 12
+
+
+def _write(figures, helpers: int, paths) -> int:
+    """Write finished figures with a FigureWriter; how many its helpers wrote."""
+    with plots.FigureWriter(helpers=helpers) as writer:
+        for fig, path in zip(figures, paths):
+            writer.submit(fig, [path])
+    return writer.helped
+
+
+def test_finished_figures_drawn_by_a_helper_write_the_same_bytes(tmp_path):
     """Figures shared with a spawned helper process are the files this process would write."""
-    n = 2 * plots.MIN_FIGURES_PER_HELPER
-    plots.save_figures([(f, tmp_path / f"serial_{i}.png") for i, f in enumerate(_line_figures(n))],
-                       helpers=0)
-    helped = plots.save_figures([(f, tmp_path / f"shared_{i}.png")
-                                 for i, f in enumerate(_line_figures(n))], helpers=1)
-    assert 0 < helped < n      # the helper drew some, this process the others
-    for i in range(n):
+    assert _write(_line_figures(N_FIGURES), 0, [tmp_path / f"serial_{i}.png" for i in range(N_FIGURES)]) == 0
+    helped = _write(_line_figures(N_FIGURES), 1, [tmp_path / f"shared_{i}.png" for i in range(N_FIGURES)])
+    assert 0 < helped < N_FIGURES      # the helper drew some, this process the others
+    for i in range(N_FIGURES):
         assert (tmp_path / f"serial_{i}.png").read_bytes() == (tmp_path / f"shared_{i}.png").read_bytes()
 
 
@@ -88,19 +96,37 @@ def _sine_figure(i: int) -> Figure:
 def test_figure_recipes_made_by_a_helper_write_the_same_bytes(tmp_path):
     """A recipe (function and arguments) made and drawn in a helper process writes the bytes
     this process would; one that cannot be pickled (a lambda) is drawn here."""
-    n = 2 * plots.MIN_FIGURES_PER_HELPER
     with plots.FigureWriter(helpers=0) as here:
-        for i in range(n):
+        for i in range(N_FIGURES):
             here.submit(_sine_figure, [tmp_path / f"here_{i}.png"], i)
     with plots.FigureWriter(helpers=1) as shared:
-        for i in range(n):
+        assert shared.in_background and not here.in_background
+        for i in range(N_FIGURES):
             shared.submit(_sine_figure, [tmp_path / f"shared_{i}.png", tmp_path / f"twice_{i}.png"], i)
         shared.submit(lambda: _sine_figure(0), [tmp_path / "lambda.png"])
-    assert here.helped == 0 and 0 < shared.helped <= n
-    for i in range(n):
+    assert here.helped == 0 and 0 < shared.helped <= N_FIGURES
+    for i in range(N_FIGURES):
         assert (tmp_path / f"here_{i}.png").read_bytes() == (tmp_path / f"shared_{i}.png").read_bytes()
         assert (tmp_path / f"twice_{i}.png").read_bytes() == (tmp_path / f"shared_{i}.png").read_bytes()
     assert (tmp_path / "lambda.png").read_bytes() == (tmp_path / "here_0.png").read_bytes()
+
+
+def _broken_figure(i: int) -> Figure:
+    raise ValueError(f"bad recipe {i}")
+
+
+def test_a_failing_recipe_raises_and_stops_the_helpers(tmp_path):
+    """A recipe that raises (in the helper, then again here) ends close() with its error, and
+    no helper process is left running; something that is no figure is refused at once."""
+    writer = plots.FigureWriter(helpers=1)
+    for i in range(3):
+        writer.submit(_sine_figure, [tmp_path / f"{i}.png"], i)
+    writer.submit(_broken_figure, [tmp_path / "bad.png"], 7)
+    with pytest.raises(ValueError, match="bad recipe 7"):
+        writer.close()
+    assert not writer.in_background
+    with pytest.raises(TypeError, match="make: a Figure or a function"):
+        writer.submit("caption", [tmp_path / "x.png"])
 
 
 class _DeadHelpers:
@@ -123,14 +149,13 @@ class _DeadHelpers:
 
 
 @pytest.mark.parametrize("at_submit", [True, False])
-def test_save_figures_falls_back_when_no_helper_can_start(tmp_path, monkeypatch, at_submit):
+def test_figures_are_drawn_here_when_no_helper_can_start(tmp_path, monkeypatch, at_submit):
     """A helper that cannot start or dies (BrokenProcessPool) leaves every figure drawn here."""
     monkeypatch.setattr(plots, "ProcessPoolExecutor",
                         functools.partial(_DeadHelpers, at_submit=at_submit))
-    figs = _line_figures(plots.MIN_FIGURES_PER_HELPER)
-    assert plots.save_figures([(f, tmp_path / f"{i}.png") for i, f in enumerate(figs)],
-                              helpers=1) == 0
-    assert all((tmp_path / f"{i}.png").stat().st_size > 0 for i in range(len(figs)))
+    paths = [tmp_path / f"{i}.png" for i in range(6)]
+    assert _write(_line_figures(6), 1, paths) == 0
+    assert all(p.stat().st_size > 0 for p in paths)
 
 
 def _layout_problems(fig) -> list[str]:

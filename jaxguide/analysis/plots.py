@@ -92,25 +92,27 @@ def save_figure(fig: Figure, path, dpi: int = DPI, tight: bool | None = None):
     return path
 
 
-#: Fewest figures worth a helper process (starting one costs about 0.5 s; a figure 0.2 s).
-MIN_FIGURES_PER_HELPER = 6
+#: Most helper processes a :class:`FigureWriter` starts for ``helpers=None``: a report has about
+#: 30 figures of 0.15 s each, and every helper costs about 1 s of CPU to start.
+MAX_HELPERS = 3
 
 
 class FigureWriter:
     """Writes figures as they are asked for, optionally drawn by helper processes meanwhile.
 
-    Making and drawing dominate a report's figures (27 of about 0.2 s each for the main job)
+    Making and drawing dominate a report's figures (27 of about 0.15 s each for the main job)
     and hold the GIL, so threads would not help.  With ``helpers`` > 0 (None: one per core
-    available to this process beyond the first) that many fresh processes start at once;
-    :meth:`submit` pickles the figure's recipe (its function and arguments) and queues it
-    for them, and returns, so this process computes on while they make and draw it.
-    :meth:`close` (the end of a ``with`` block) draws here every figure no helper has
-    started, from the back of the queue, and waits for the rest.  The helpers are spawned,
-    not forked (the caller may run JAX threads), so they import the caller's ``__main__``
-    again: only a ``__main__`` guarded by ``if __name__ == "__main__"`` (the ``jaxguide``
-    command) should ask for them, which is why the default is 0.  With default rcParams the
-    files are the same bytes either way; a recipe that cannot be pickled, and the figures
-    of a helper that cannot start or dies, are drawn here.
+    available to this process beyond the first, at most :data:`MAX_HELPERS`) that many fresh
+    processes start at once; :meth:`submit` pickles the figure's recipe (its function and
+    arguments: they must not be changed after submitting) and queues it for them, and
+    returns, so this process computes on while they make and draw it.  :meth:`close` (the end
+    of a ``with`` block) draws here every figure no helper has started, from the back of the
+    queue, and waits for the rest.  The helpers are spawned, not forked (the caller may run
+    JAX threads), so they import the caller's ``__main__`` again: only a ``__main__`` guarded
+    by ``if __name__ == "__main__"`` (the ``jaxguide`` command) should ask for them, which is
+    why the default is 0.  With default rcParams the files are the same bytes either way.  A
+    recipe that cannot be pickled is drawn here; so is one a helper failed on (it cannot
+    start, died, or could not unpickle the recipe): drawn again here, a genuine error raises.
     """
 
     def __init__(self, dpi: int = DPI, helpers: int | None = 0):
@@ -123,6 +125,11 @@ class FigureWriter:
             for _ in range(n):          # start them now: their start-up overlaps our work
                 self._queue(_warm_up)
 
+    @property
+    def in_background(self) -> bool:
+        """Whether helper processes draw (else every figure is drawn here, at :meth:`close`)."""
+        return self._pool is not None
+
     def _queue(self, fn, *args):
         """A helper's future for ``fn(*args)``, or None (no helpers, or they cannot start)."""
         if self._pool is None:
@@ -130,13 +137,14 @@ class FigureWriter:
         try:
             return self._pool.submit(fn, *args)
         except BrokenProcessPool:       # a helper could not start: draw the rest here
-            self._pool.shutdown(wait=False)
-            self._pool = None
+            self._stop()
             return None
 
     def submit(self, make, paths, *args, **kwargs) -> None:
         """Write the figure ``make(*args, **kwargs)`` (or ``make`` itself, a Figure) to each
         of ``paths`` (:func:`save_figure`), now or in a helper."""
+        if not (isinstance(make, Figure) or callable(make)):
+            raise TypeError(f"make: a Figure or a function that makes one, not {type(make).__name__}")
         recipe = (make, args, kwargs, tuple(paths))
         future = None
         if self._pool is not None:
@@ -147,21 +155,28 @@ class FigureWriter:
         self._jobs.append((recipe, future))
 
     def close(self) -> int:
-        """Write what is left and wait for the helpers; returns how many figures they wrote."""
-        for recipe, future in reversed(self._jobs):
-            if future is None or future.cancel():
-                _draw(recipe, self.dpi)
-        for recipe, future in self._jobs:
-            if future is not None and not future.cancelled():
-                try:
-                    future.result()
-                    self.helped += 1
-                except BrokenProcessPool:   # the helper died: draw it here
+        """Write what is left and wait for the helpers; returns how many figures they wrote.
+        If drawing fails (or is interrupted) the helpers are stopped and the error raised."""
+        try:
+            for recipe, future in reversed(self._jobs):
+                if future is None or future.cancel():
                     _draw(recipe, self.dpi)
-        if self._pool is not None:
-            self._pool.shutdown()
-        self._jobs, self._pool = [], None
+            for recipe, future in self._jobs:
+                if future is not None and not future.cancelled():
+                    try:
+                        future.result()
+                        self.helped += 1
+                    except Exception:   # the helper failed on it: draw it here (or raise)
+                        _draw(recipe, self.dpi)
+        finally:
+            self._jobs = []
+            self._stop()
         return self.helped
+
+    def _stop(self, wait: bool = True) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=wait, cancel_futures=True)
+            self._pool = None
 
     def __enter__(self):
         return self
@@ -169,24 +184,14 @@ class FigureWriter:
     def __exit__(self, exc_type, *exc) -> None:
         if exc_type is None:
             self.close()
-        elif self._pool is not None:    # failing: draw nothing more
-            self._pool.shutdown(cancel_futures=True)
-
-
-def save_figures(jobs: Sequence[tuple[Figure, object]], dpi: int = DPI,
-                 helpers: int | None = 0) -> int:
-    """Write many figures (``(figure, path)`` pairs) with a :class:`FigureWriter`, with no more
-    helpers than one per :data:`MIN_FIGURES_PER_HELPER` figures; returns how many they wrote."""
-    jobs = list(jobs)
-    with FigureWriter(dpi, min(_helper_count(helpers), len(jobs) // MIN_FIGURES_PER_HELPER)) as writer:
-        for fig, path in jobs:
-            writer.submit(fig, [path])
-    return writer.helped
+        else:                           # failing: draw nothing more, wait for nobody
+            self._stop(wait=False)
 
 
 def _helper_count(helpers: int | None) -> int:
-    """``helpers``, or for None one per core available to this process beyond the first."""
-    return len(os.sched_getaffinity(0)) - 1 if helpers is None else int(helpers)
+    """``helpers``, or for None one per core available to this process beyond the first (at
+    most :data:`MAX_HELPERS`)."""
+    return min(len(os.sched_getaffinity(0)) - 1, MAX_HELPERS) if helpers is None else int(helpers)
 
 
 def _warm_up() -> None:

@@ -60,10 +60,11 @@ def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: 
     with FigureFiles(out / "figures", fig_format, helpers=figure_helpers) as figures:
 
         def draw_meanwhile(so_far) -> None:   # the figures need no gain sensitivity or hold-out
-            say("report: figures")
+            say("report: figures (drawn while the re-simulations run)")
             report_render.render(so_far, figures)
 
-        summary = compute_summary(run, say=say, before_long_runs=draw_meanwhile, **options)
+        summary = compute_summary(run, say=say, **options, before_long_runs=(
+            draw_meanwhile if figures.writer.in_background else None))
         doc = report_render.render(summary, figures)
         say("report: writing (the last figures)")
         result = summary.as_dict()

@@ -277,12 +277,22 @@ def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
 
 # ====================================================================== distributions, ε_ss
 
+#: The results columns the distribution figures read (a figure's recipe is pickled for a
+#: helper process: the whole results table would be copied once per figure).
+DISTRIBUTION_COLUMNS = ("eps_min", "eps_max", "a", "b", "nonfinite", "margin_min", "eps_ss",
+                        "ss_bound_printed", "ss_bound_corrected")
+
+
+def _distribution_columns(df: pd.DataFrame) -> pd.DataFrame:
+    return df[[c for c in DISTRIBUTION_COLUMNS if c in df]]
+
+
 def _distribution_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Distributions over all engagements")
     doc.figure("ecdf_eps", "Empirical CDFs of ε_min and ε_max over each engagement; dashed "
-               "lines at −a and b (the safe set).", dp.plot_eps_ecdf, s.df)
+               "lines at −a and b (the safe set).", dp.plot_eps_ecdf, _distribution_columns(s.df))
     doc.figure("margin_hist", "Histogram of the worst margin min over time of "
-               "min(b − ε, ε + a); ≤ 0 m is a violation (log counts).", dp.plot_margin_hist, s.df)
+               "min(b − ε, ε + a); ≤ 0 m is a violation (log counts).", dp.plot_margin_hist, _distribution_columns(s.df))
 
 
 def _cell_list(cell_ids, cells: pd.DataFrame, axes, frac_col: str | None = None) -> str:
@@ -332,7 +342,7 @@ def _ss_section(doc: Doc, s: ReportSummary) -> None:
               f"equilibrium inside the safe set) for {ss['corrected_undefined']} finite "
               "engagement(s); they are left out of its fraction.")
     doc.figure("ss_scatter", "Measured ε_ss against the predicted bound (log–log). Points "
-               "above y = x break the bound.", dp.plot_ss_scatter, s.df)
+               "above y = x break the bound.", dp.plot_ss_scatter, _distribution_columns(s.df))
 
 
 # ====================================================================== worst engagements

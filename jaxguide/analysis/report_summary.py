@@ -130,11 +130,15 @@ class Sensitivities:
     table: pd.DataFrame         # one row per parameter: derivatives and the FD check
     long: pd.DataFrame          # tuning.gain_sensitivities' table
     wall_s: float
-    ss_fraction: float          # (not in summary.json, nor the next)
+    ss_fraction: float
     axis_values: dict           # grid-axis column -> value of the engagement
 
+    #: summary.json's keys (the report's text also reads ss_fraction and axis_values)
+    JSON_KEYS = ("id", "cell", "recommended_cell", "tf", "dt", "phi", "temperature",
+                 "chattering_note", "notes", "table", "long", "wall_s")
+
     def as_dict(self) -> dict:
-        return {k: v for k, v in vars(self).items() if k not in ("ss_fraction", "axis_values")}
+        return {k: getattr(self, k) for k in self.JSON_KEYS}
 
 
 @dataclasses.dataclass
@@ -318,7 +322,8 @@ def _worst_group(run: Run, title: str, wdf: pd.DataFrame, mdf: pd.DataFrame | No
         rm = mdf.loc[wdf.index, "margin_min"].to_numpy(float)
         table["rerun margin_min"] = rm
         stored = table["margin_min"].to_numpy(float)
-        diff = np.abs(rm - stored)
+        with np.errstate(invalid="ignore"):     # inf - inf: NaN, matched below
+            diff = np.abs(rm - stored)
         tol = 1e-3 * np.maximum(1.0, np.abs(stored))
         for rec, v, s_, d, t_ in zip(records, rm, stored, diff, tol):
             rec["rerun_margin_min"] = float(v)
