@@ -132,10 +132,13 @@ def _convergence(sub: pd.DataFrame) -> dict:
     if "t_conv" not in sub:
         return {}
     t = pd.to_numeric(sub["t_conv"], errors="coerce").dropna().to_numpy(float)
+    if not t.size:
+        return dict(t_conv_n=0, t_conv_settled=math.nan, t_conv_median=math.nan,
+                    t_conv_p90=math.nan)
     # inverted_cdf picks a sample (∞ allowed) instead of interpolating (∞ − ∞ = NaN)
-    q = lambda p: float(np.quantile(t, p, method="inverted_cdf")) if t.size else math.nan  # noqa: E731
-    return dict(t_conv_n=int(t.size), t_conv_settled=float(np.isfinite(t).mean()) if t.size
-                else math.nan, t_conv_median=q(0.5), t_conv_p90=q(0.9))
+    med, p90 = np.quantile(t, (0.5, 0.9), method="inverted_cdf")
+    return dict(t_conv_n=int(t.size), t_conv_settled=float(np.isfinite(t).mean()),
+                t_conv_median=float(med), t_conv_p90=float(p90))
 
 
 def interval(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,

@@ -31,18 +31,18 @@ _ENV = jinja2.Environment(loader=_LOADER, autoescape=True, trim_blocks=True, lst
 _MD_ENV = jinja2.Environment(loader=_LOADER, autoescape=False, keep_trailing_newline=True)
 
 
-class FigureFiles:
+class FigureFiles(FigureWriter):
     """A document's figures in ``fig_dir`` as ``fmt`` (png at ``dpi``, svg or pdf), each
-    drawn once per name; the HTML embeds the PNG or SVG (a PDF figure is also written as PNG).
-    ``helpers``: :class:`jaxguide.analysis.plots.FigureWriter`'s."""
+    drawn once per name by this :class:`jaxguide.analysis.plots.FigureWriter` (``helpers``:
+    its); the HTML embeds the PNG or SVG (a PDF figure is also written as PNG)."""
 
     def __init__(self, fig_dir: Path, fmt: str = "png", dpi: int = DPI,
                  helpers: int | None = 0):
-        fig_dir.mkdir(parents=True, exist_ok=True)
+        fig_dir.mkdir(parents=True, exist_ok=True)     # before the helpers start
+        super().__init__(dpi, helpers)
         self.dir, self.fmt = fig_dir, fmt
         self.files: dict[str, Path] = {}       # name -> the file report.md links
         self.embed: dict[str, Path] = {}       # name -> the file report.html embeds
-        self.writer = FigureWriter(dpi, helpers)
 
     def add(self, name: str, make, *args, **kwargs) -> None:
         """Write figure ``name``: ``make`` (a Figure, or a function made with the arguments,
@@ -51,18 +51,7 @@ class FigureFiles:
             return
         self.files[name] = self.dir / f"{name}.{self.fmt}"
         self.embed[name] = self.files[name] if self.fmt in _MIME else self.dir / f"{name}.png"
-        self.writer.submit(make, dict.fromkeys((self.files[name], self.embed[name])),
-                           *args, **kwargs)
-
-    def close(self) -> None:
-        """Wait until every figure is written."""
-        self.writer.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.writer.__exit__(*exc)
+        self.submit(make, dict.fromkeys((self.files[name], self.embed[name])), *args, **kwargs)
 
 
 class Doc:

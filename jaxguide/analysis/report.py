@@ -64,7 +64,7 @@ def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: 
             report_render.render(so_far, figures)
 
         summary = compute_summary(run, say=say, **options, before_long_runs=(
-            draw_meanwhile if figures.writer.in_background else None))
+            draw_meanwhile if figures.in_background else None))
         doc = report_render.render(summary, figures)
         say("report: writing (the last figures)")
         result = summary.as_dict()
