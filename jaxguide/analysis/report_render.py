@@ -1,9 +1,6 @@
-"""Render a :class:`jaxguide.analysis.report_summary.ReportSummary` as the report document.
-
-:func:`render` builds a :class:`jaxguide.analysis.document.Doc` section by
-section from the summary's numbers (it computes none of them, except the
-figures' derived colour scales); :func:`footer` adds the timing line.
-"""
+"""Render a :class:`jaxguide.analysis.report_summary.ReportSummary` as the report
+:class:`jaxguide.analysis.document.Doc`, section by section (computing no number but the
+figures' colour scales); :func:`footer` adds the timing line."""
 
 from __future__ import annotations
 
@@ -20,12 +17,14 @@ from jaxguide.analysis import report_plots as rp
 from jaxguide.analysis import report_map, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, OBJECTIVE_LABELS, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
-from jaxguide.analysis.report_summary import ReportSummary
+from jaxguide.analysis.report_summary import (Failed, ReportSummary, provenance_rows, study_text,
+                                              with_axes)
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
-CELL_COLUMNS = ("n", "k", "method", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper",
-                "rule_of_three", "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median")
+CELL_COLUMNS = ("cell", "n", "k", "method", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper",
+                "rule_of_three", "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median",
+                "t_conv_settled", "t_conv_median", "t_conv_p90")
 
 
 def fmt_p(v) -> str:
@@ -54,10 +53,15 @@ def _axes_note(axes, values) -> str:
     return f" ({text})" if text else ""
 
 
+def _error(section) -> str | None:
+    """Why a section of the summary failed (None: computed, or not asked)."""
+    return section.error if isinstance(section, Failed) else None
+
+
 # ====================================================================== the verdict
 
 def _rate_item(s: ReportSummary) -> str:
-    o, pct = s.overall, f"{s.confidence:.0%}"
+    o, pct = s.overall, f"{s.options.confidence:.0%}"
     head = (f"**Failure rate {fmt_p(o['p_hat'])}**: {o['k']} of {o['n']} engagements failed "
             f"(failures = violations + non-finite = {o['n_violated']} + {o['n_nonfinite']}); ")
     if o.get("method") == "none":
@@ -74,8 +78,8 @@ def _recommend_item(s: ReportSummary) -> str:
     text = (f"**Recommended gains**: cell {int(top['cell'])}{_axes_note(s.run.axes, top)}, "
             f"{int(top['k'])} failures in {int(top['n'])}, upper bound {fmt_p(top['upper'])} "
             "(chosen on the same samples: optimistic)")
-    if s.holdout_error is not None:
-        return text + f"; the hold-out run failed ({s.holdout_error})."
+    if isinstance(s.holdout, Failed):
+        return text + f"; the hold-out run failed ({s.holdout.error})."
     if s.holdout is None or not len(s.holdout.table):
         return text + "; no hold-out check (`--holdout N`)."
     h = s.holdout.table.iloc[0]      # the top recommended cell: the hold-out runs them in order
@@ -115,8 +119,8 @@ def _warnings(s: ReportSummary) -> list[str]:
             out.append(f"Warning: the paper's condition on K2 (K2 > sup|Δ|) is not met in "
                        f"{int(bad.sum())} of {len(df)} engagements ({n_cells} cell(s)): the "
                        "barrier guarantee is not proven there.")
-    for what, err in (("re-simulation", s.worst.rerun_error), ("hold-out", s.holdout_error),
-                      ("gain sensitivities", s.sensitivity_error)):
+    for what, err in (("re-simulation", s.worst.rerun_error), ("hold-out", _error(s.holdout)),
+                      ("gain sensitivities", _error(s.sensitivities))):
         if err is not None:
             out.append(f"Warning: the {what} failed ({err}).")
     return out
@@ -141,14 +145,14 @@ def _study_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Study and provenance", collapsed=True)
     doc.p(f"Run directory: `{run.dir}`. Engagements: **{len(s.df)}** in **{len(s.cells)}** grid "
           f"cell(s); grid axes: {', '.join(f'`{a}`' for a in run.axes) or 'none'}.")
-    doc.table(s.provenance)
+    doc.table(provenance_rows(run))
     if run.study:
         doc.p("Study file (`study.toml`):")
-        doc.code(s.study_text, lang="toml")
+        doc.code(study_text(run), lang="toml")
 
 
 def _overall_section(doc: Doc, s: ReportSummary) -> None:
-    pct, o, cert = f"{s.confidence:.0%}", s.overall, s.certification
+    pct, o, cert = f"{s.options.confidence:.0%}", s.overall, s.certification
     doc.h(1, "Violation probability")
     how = ("exact (Clopper–Pearson)" if o.get("method") == "clopper-pearson"
            else f"`{o.get('method')}` ({o.get('interval_note')})")
@@ -167,24 +171,23 @@ def _overall_section(doc: Doc, s: ReportSummary) -> None:
     if not cert.get("certifiable", True):
         doc.p(f"**No certification claim**: {cert['note']}.")
         return
-    doc.p(f"To certify a violation probability below **{s.target_p:g}** at {pct} confidence with "
+    doc.p(f"To certify a violation probability below **{cert['target_p']:g}** at {pct} confidence with "
           f"zero failures needs n = ⌈ln β / ln(1 − ε_p)⌉ = **{cert['zero_failure_samples']}** "
-          f"engagements per configuration (β = {1 - s.confidence:.3g}). This run has "
+          f"engagements per configuration (β = {1 - s.options.confidence:.3g}). This run has "
           f"{cert['samples_per_cell']} per cell (fewest); {cert['cells_meeting']} cell(s) meet it.")
     doc.table(s.certify_table)
 
 
 def _cells_section(doc: Doc, s: ReportSummary) -> None:
-    pct, cells = f"{s.confidence:.0%}", s.cells
+    pct, cells = f"{s.options.confidence:.0%}", s.cells
     doc.h(2, "Per grid cell")
-    show = ["cell", *s.run.axes, *CELL_COLUMNS, "t_conv_settled", "t_conv_median", "t_conv_p90"]
     doc.p(f"k = failures, p_hat = k/n, [ci_lo, ci_hi] two-sided {pct}, upper = one-sided "
           f"{pct}, both by the `method` column (clopper-pearson: exact, for k = 0 upper = "
           f"1 − β^(1/n); replicate-t / clopper-pearson-pooled / none: non-i.i.d. design, see "
           f"the interval_note in summary.json), rule_of_three = 3/n (i.i.d., k = 0 only); margins, "
           "ε_ss in m; ε_ss over finite engagements; margin_worst = −∞ if a cell has a non-finite "
           "engagement (its metrics froze at the last finite sample).")
-    doc.table(cells[[c for c in show if c in cells]], fmt=_p_fmt("rule_of_three"))
+    doc.table(with_axes(cells, CELL_COLUMNS, s.run.axes), fmt=_p_fmt("rule_of_three"))
 
 
 # ====================================================================== grid maps
@@ -234,8 +237,8 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
         doc.p("Main grid axes: " + ", ".join(f"`{a}`" for a in axes[:2])
               + (f"; one panel per value of `{axes[2]}`" if len(axes) > 2 else "") + ".")
     doc.figure("grid_violation", f"Violation probability per cell: observed k/n and the exact "
-               f"one-sided {s.confidence:.0%} upper bound (Clopper–Pearson).",
-               rp.plot_violation_grid, s.figure_cells, axes, confidence=s.confidence)
+               f"one-sided {s.options.confidence:.0%} upper bound (Clopper–Pearson).",
+               rp.plot_violation_grid, s.figure_cells, axes, confidence=s.options.confidence)
     if {"eps_ss_p95", "ss_bound_printed_med"} <= set(cells):
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = cells["eps_ss_p95"] / cells["ss_bound_printed_med"]
@@ -249,11 +252,11 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
 
 def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Gain sensitivities")
-    if s.sensitivity_error is not None:
-        doc.p(f"**Gain sensitivities failed** ({s.sensitivity_error}); the rest of the report "
+    sens = s.sensitivities
+    if isinstance(sens, Failed):
+        doc.p(f"**Gain sensitivities failed** ({sens.error}); the rest of the report "
               "is unaffected.")
         return
-    sens = s.sensitivities
     where = (f"cell {sens.cell} ({'top recommended' if sens.recommended_cell else 'no recommended cell: the first'})"
              if sens.cell is not None else "the run's only cell")
     doc.p(f"Derivatives of the worst margin `margin_min`, the soft margin (soft-min, "
@@ -417,13 +420,13 @@ def _recommend_section(doc: Doc, s: ReportSummary) -> None:
 
 
 def _holdout_section(doc: Doc, s: ReportSummary) -> None:
-    doc.h(1, f"Hold-out check ({s.holdout_samples} fresh samples per recommended cell)")
-    if s.holdout_error is not None:
-        doc.p(f"**Hold-out run failed** ({s.holdout_error}).")
+    doc.h(1, f"Hold-out check ({s.options.holdout} fresh samples per recommended cell)")
+    if isinstance(s.holdout, Failed):
+        doc.p(f"**Hold-out run failed** ({s.holdout.error}).")
         return
     doc.p(f"Independent samples (seed {s.holdout.seed}, not used to choose the cells; the same fresh "
           f"initial conditions for every cell, i.e. common random numbers). Exact intervals at "
-          f"{s.confidence:.0%}; `upper (selection run)` is the bound the cell had in the run that "
+          f"{s.options.confidence:.0%}; `upper (selection run)` is the bound the cell had in the run that "
           "chose it.")
     doc.table(s.holdout.table, fmt=_p_fmt("upper (selection run)"))
 
@@ -443,11 +446,11 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     report_map.section(doc, s.run.dir)     # only when the run directory holds a map
     report_sensitivity.section(doc, s.run.dir)   # only for a sensitivity study
     _recommend_section(doc, s)
-    if s.holdout_samples > 0:
+    if s.holdout is not None:
         _holdout_section(doc, s)
     _ss_section(doc, s)
     _worst_section(doc, s)
-    if s.sensitivities_asked:
+    if s.sensitivities is not None:
         _sensitivity_section(doc, s)
     _distribution_section(doc, s)
     _study_section(doc, s)

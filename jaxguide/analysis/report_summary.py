@@ -1,16 +1,11 @@
 """Compute the safety report of a sweep run: every number it prints, without rendering.
 
-:func:`compute_summary` loads nothing itself (it takes a
-:class:`jaxguide.study.rundir.Run`), re-simulates what the report needs
-(the worst engagements, the sensitivities' engagement, the hold-out samples, and
-convergence times only where the streamed ``t_settle`` does not answer) as its
-:class:`ReportOptions` ask and returns a :class:`ReportSummary`, whose
-:meth:`~ReportSummary.as_dict` is ``summary.json`` (DataFrames where the file holds tables).
-:mod:`jaxguide.analysis.report_render` turns it into the document.
-
-A section that cannot be computed (re-simulation of a run from an older
-schema, XLA failing: :data:`jaxguide.analysis.resimulate.RESIMULATION_ERRORS`)
-records why and the rest of the report is still computed.
+:func:`compute_summary` re-simulates what the report needs (the worst engagements, the
+sensitivities' engagement, the hold-out samples, and convergence times where the streamed
+``t_settle`` does not answer); :mod:`jaxguide.analysis.report_render` renders the result.  A
+section that cannot be computed (re-simulation of a run from an older schema, XLA failing:
+:data:`jaxguide.analysis.resimulate.RESIMULATION_ERRORS`) is :class:`Failed`, saying why, and
+the rest of the report is still computed.
 """
 
 from __future__ import annotations
@@ -42,18 +37,35 @@ WORST_COLUMNS = ("id", "cell", "status", "margin_min", "eps_min", "eps_max", "t_
                  "eps_ss", "effort")
 RECOMMEND_COLUMNS = ("recommended", "cell", "n", "k", "upper", "margin_worst", "effort_median",
                      "t_conv_settled", "t_conv_median", "t_conv_p90")
+HOLDOUT_COLUMNS = ("n", "k", "n_nonfinite", "method", "p_hat", "ci_lo", "ci_hi", "upper",
+                   "margin_worst")
+
+
+def with_axes(df: pd.DataFrame, columns, axes) -> pd.DataFrame:
+    """The ``columns`` of ``df`` (those it has), with the grid ``axes`` right after ``cell``."""
+    at = columns.index("cell") + 1
+    return df[[c for c in (*columns[:at], *axes, *columns[at:]) if c in df]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Failed:
+    """A section that could not be computed; ``error``: ``Type: first line of the message``."""
+
+    error: str
+
+    def as_dict(self) -> dict:
+        return dict(error=self.error)
 
 
 def _guarded(what: str, say, fn, *args):
-    """``(fn(*args), None)``, or ``(None, why)`` when re-simulating fails (the report goes on);
-    ``why``: ``Type: first line of the message`` (at most 200 characters of it)."""
+    """``fn(*args)``, or :class:`Failed` when re-simulating fails (the report goes on)."""
     try:
-        return fn(*args), None
+        return fn(*args)
     except rs.RESIMULATION_ERRORS as exc:
         msg = str(exc).strip().splitlines()
-        why = f"{type(exc).__name__}: {msg[0][:200] if msg else ''}"
-        say(f"report: warning: {what} failed ({why})")
-        return None, why
+        failed = Failed(f"{type(exc).__name__}: {msg[0][:200] if msg else ''}")
+        say(f"report: warning: {what} failed ({failed.error})")
+        return failed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,9 +104,6 @@ class Worst:
     resimulated: bool           # metrics and trajectories below are present
     rerun_error: str | None     # why the re-simulation failed
     trajectories: dict          # results index -> trajectory table
-
-    def as_dict(self) -> dict:
-        return dict(groups=[dict(title=g.title, engagements=g.records) for g in self.groups])
 
 
 @dataclasses.dataclass
@@ -156,17 +165,14 @@ class ReportSummary:
     """Every number of the report (and the tables and trajectories its figures show)."""
 
     run: Run
+    options: ReportOptions
     df: pd.DataFrame            # the results, with t_conv where known (streamed or re-simulated)
-    confidence: float
-    target_p: float
     conv_note: str
     cells: pd.DataFrame         # cell_table with the grid axes
     overall: dict
     certification: dict
     zero_failure_upper: float | None   # 1 − β^(1/n) when there is no failure
     certify_table: pd.DataFrame
-    provenance: pd.DataFrame
-    study_text: str
     figure_axes: list[str]
     figure_cells: pd.DataFrame
     pool_note: str
@@ -174,30 +180,21 @@ class ReportSummary:
     window: float | None
     worst: Worst
     recommendation: Recommendation
-    sensitivities: Sensitivities | None = None
-    sensitivity_error: str | None = None   # why they failed
-    sensitivities_asked: bool = False
-    holdout: Holdout | None = None
-    holdout_error: str | None = None       # why it failed
-    holdout_samples: int = 0               # per cell; 0: no hold-out section
-
-    @staticmethod
-    def _section(value, error: str | None):
-        """A section's summary.json entry: its dict, ``{"error": why}``, or None (not asked)."""
-        if error is not None:
-            return dict(error=error)
-        return None if value is None else value.as_dict()
+    sensitivities: Sensitivities | Failed | None = None     # None: not asked
+    holdout: Holdout | Failed | None = None                 # None: not asked
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
         return dict(study=self.run.name, run_dir=str(self.run.dir), grid_axes=self.run.axes,
-                    confidence=self.confidence, failure_definition=FAILURE_NOTE,
+                    confidence=self.options.confidence, failure_definition=FAILURE_NOTE,
                     convergence_time_definition=self.conv_note, overall=self.overall,
                     certification=self.certification, cells=self.cells,
-                    sensitivities=self._section(self.sensitivities, self.sensitivity_error),
-                    ss_bound=self.ss, worst=self.worst.as_dict(),
+                    sensitivities=None if self.sensitivities is None else self.sensitivities.as_dict(),
+                    ss_bound=self.ss,
+                    worst=dict(groups=[dict(title=g.title, engagements=g.records)
+                                       for g in self.worst.groups]),
                     recommendation=self.recommendation.as_dict(),
-                    holdout=self._section(self.holdout, self.holdout_error))
+                    holdout=None if self.holdout is None else self.holdout.as_dict())
 
 
 # ====================================================================== convergence time
@@ -211,25 +208,24 @@ def with_convergence(run: Run, df: pd.DataFrame, o: ReportOptions, say) -> tuple
     re-simulated.  Otherwise (another band, or a run directory written before ``t_settle``
     existed) ``conv_samples`` engagements per cell are re-simulated with their trajectories.
     """
-    conv_samples, conv_tol = o.conv_samples, o.conv_tol
-    definition = (f"the first time after which |ε| ≤ {conv_tol:g}·min(a, b) until the end of "
+    definition = (f"the first time after which |ε| ≤ {o.conv_tol:g}·min(a, b) until the end of "
                   "the run (∞ if it never settles, e.g. a non-finite run); a cell is rated by "
                   "the 90th percentile over")
-    if conv_tol == SETTLE_BAND and "t_settle" in df:
+    if o.conv_tol == SETTLE_BAND and "t_settle" in df:
         return (df.assign(t_conv=pd.to_numeric(df["t_settle"], errors="coerce")),
                 f"for every engagement (the streamed metric t_settle), {definition} its engagements")
     if not o.rerun:
         return df, "not computed (needs re-simulation, and re-simulation is off)"
-    say(f"report: convergence time from {conv_samples} re-simulated engagement(s) per cell")
-    picks = (df.groupby("cell", group_keys=False).head(conv_samples)
-             if "cell" in df else df.head(conv_samples))
-    tconv, why = _guarded("convergence time: re-simulation", say, rs.convergence_times, run,
-                          picks, conv_tol)
-    if why is not None:
-        return df, f"not computed: re-simulation failed ({why})"
+    say(f"report: convergence time from {o.conv_samples} re-simulated engagement(s) per cell")
+    picks = (df.groupby("cell", group_keys=False).head(o.conv_samples)
+             if "cell" in df else df.head(o.conv_samples))
+    tconv = _guarded("convergence time: re-simulation", say, rs.convergence_times, run, picks,
+                     o.conv_tol)
+    if isinstance(tconv, Failed):
+        return df, f"not computed: re-simulation failed ({tconv.error})"
     df = df.assign(t_conv=np.nan)
     df.loc[tconv.index, "t_conv"] = tconv
-    return df, (f"for {conv_samples} re-simulated engagement(s) per cell (its first samples), "
+    return df, (f"for {o.conv_samples} re-simulated engagement(s) per cell (its first samples), "
                 f"{definition} its re-simulated engagements")
 
 
@@ -302,22 +298,19 @@ def figure_cells(run: Run, df: pd.DataFrame, cells: pd.DataFrame, confidence,
     axes = run.axes
     if len(axes) <= 3:
         return axes, cells, ""
-    used = axes[:3]
-    cells = cell_table(df, by=used, confidence=confidence, design=design)
-    note = (f"The study has {len(axes)} grid axes; the grid figures show {', '.join(used)} "
+    cells = cell_table(df, by=axes[:3], confidence=confidence, design=design)
+    note = (f"The study has {len(axes)} grid axes; the grid figures show {', '.join(axes[:3])} "
             f"and pool the engagements over {', '.join(axes[3:])} (the marginal).")
-    return used, cells, note
+    return axes[:3], cells, note
 
 
 # ====================================================================== worst engagements
 
 def _worst_group(run: Run, title: str, wdf: pd.DataFrame, mdf: pd.DataFrame | None) -> WorstGroup:
-    cols = [*WORST_COLUMNS[:2], *run.axes, *WORST_COLUMNS[2:]]
-    table = wdf[[c for c in cols if c in wdf]].copy()
+    table = with_axes(wdf, WORST_COLUMNS, run.axes).copy()
     records = [dict(id=int(r["id"]), cell=int(r["cell"]) if "cell" in r else None,
                     status=r.get("status"), margin_min=float(r["margin_min"]),
                     command=rs.rerun_command(run.dir, int(r["id"]))) for _, r in wdf.iterrows()]
-    n_bad = 0
     if mdf is not None:
         rm = mdf.loc[wdf.index, "margin_min"].to_numpy(float)
         table["rerun margin_min"] = rm
@@ -329,8 +322,8 @@ def _worst_group(run: Run, title: str, wdf: pd.DataFrame, mdf: pd.DataFrame | No
             rec["rerun_margin_min"] = float(v)
             # equal infinities and two NaNs match; a NaN against a number does not
             rec["rerun_matches"] = bool(d <= t_ or v == s_ or (np.isnan(v) and np.isnan(s_)))
-        n_bad = sum(not rec["rerun_matches"] for rec in records)
-    return WorstGroup(title, wdf, table, records, n_bad)
+    return WorstGroup(title, wdf, table, records,
+                      n_differ=sum(not rec.get("rerun_matches", True) for rec in records))
 
 
 def compute_worst(run: Run, df: pd.DataFrame, n: int, rerun: bool, say) -> Worst:
@@ -352,8 +345,10 @@ def compute_worst(run: Run, df: pd.DataFrame, n: int, rerun: bool, say) -> Worst
     mdf, trajs, error = None, {}, None
     if rerun:
         say(f"report: re-simulating the {len(union)} worst engagement(s)")
-        res, error = _guarded("re-simulation", say, rs.simulate_rows, run, union)
-        if res is not None:
+        res = _guarded("re-simulation", say, rs.simulate_rows, run, union)
+        if isinstance(res, Failed):
+            error = res.error
+        else:
             mdf, trajs = res[0], dict(zip(union.index, res[1]))
     return Worst([_worst_group(run, t, w, mdf) for t, w in groups], mdf is not None, error, trajs)
 
@@ -365,8 +360,7 @@ def compute_recommendation(run: Run, cells: pd.DataFrame) -> Recommendation:
     mask = recommend(cells)
     used = [c for c in OBJECTIVES if c in cells and cells[c].notna().any()]
     ranked, rule = ranked_recommendation(cells, mask)
-    show = [*RECOMMEND_COLUMNS[:2], *run.axes, *RECOMMEND_COLUMNS[2:]]
-    return Recommendation(mask, used, ranked, rule, ranked[[c for c in show if c in ranked]])
+    return Recommendation(mask, used, ranked, rule, with_axes(ranked, RECOMMEND_COLUMNS, run.axes))
 
 
 # ====================================================================== sensitivities
@@ -407,19 +401,14 @@ def _sensitivity_table(sens: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _sensitivity_notes(phi: float, random_inputs: bool) -> list[str]:
-    notes = []
-    if phi == 0.0:
-        notes.append("**phi = 0 (exact sign, no boundary layer)**: the sliding law switches "
-                     "discontinuously (grad of sign(z) is 0), and the derivative describes the *chattering "
-                     "sequence* (the fixed sequence of sign values of this run); it is not the derivative of "
-                     "the averaged sliding motion, and finite differences across a sign switch "
-                     "disagree with it (see docs/differentiation.md). A boundary layer phi > 0 "
-                     "gives a smooth, meaningful derivative.")
-    if random_inputs:
-        notes.append("The run has random target / disturbance inputs: the sensitivities use "
-                     "the draw of key 0, not this engagement's own key.")
-    return notes
+CHATTERING_NOTE = (
+    "**phi = 0 (exact sign, no boundary layer)**: the sliding law switches discontinuously "
+    "(grad of sign(z) is 0), and the derivative describes the *chattering sequence* (the fixed "
+    "sequence of sign values of this run); it is not the derivative of the averaged sliding "
+    "motion, and finite differences across a sign switch disagree with it (see "
+    "docs/differentiation.md). A boundary layer phi > 0 gives a smooth, meaningful derivative.")
+RANDOM_INPUTS_NOTE = ("The run has random target / disturbance inputs: the sensitivities use "
+                      "the draw of key 0, not this engagement's own key.")
 
 
 def compute_sensitivities(run: Run, df: pd.DataFrame, recommended_cells: list, say,
@@ -436,19 +425,17 @@ def compute_sensitivities(run: Run, df: pd.DataFrame, recommended_cells: list, s
         # cheaper to compile (the section's runtime is mostly compilation)
         sens = tuning.gain_sensitivities(params, cfg, temperature=temperature, mode="fwd",
                                          checkpoint=False)
+    notes = [n for n, on in ((CHATTERING_NOTE, phi == 0.0),
+                             (RANDOM_INPUTS_NOTE, bool(cfg.random_inputs))) if on]
     return Sensitivities(
         id=int(row["id"]), cell=None if cell is None else int(cell), recommended_cell=recommended,
         tf=float(cfg.tf), dt=float(cfg.dt), phi=phi, temperature=temperature,
-        chattering_note=phi == 0.0, notes=_sensitivity_notes(phi, bool(cfg.random_inputs)),
+        chattering_note=phi == 0.0, notes=notes,
         table=_sensitivity_table(sens), long=sens, wall_s=round(time.perf_counter() - t0, 3),
         ss_fraction=float(cfg.ss_fraction), axis_values={a: row[a] for a in run.axes if a in row})
 
 
 # ====================================================================== hold-out
-
-HOLDOUT_COLUMNS = ("n", "k", "n_nonfinite", "method", "p_hat", "ci_lo", "ci_hi", "upper",
-                   "margin_worst")
-
 
 def compute_holdout(run: Run, o: ReportOptions, recommended_cells: list, say,
                     run_cells: pd.DataFrame, design: Design = IID) -> Holdout:
@@ -489,25 +476,21 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
     window = window_start(run)
     rec = compute_recommendation(run, cells)
     so_far = ReportSummary(
-        run=run, df=df, confidence=o.confidence, target_p=o.target_p, conv_note=conv_note,
-        cells=cells, overall=overall, certification=cert,
+        run=run, options=o, df=df, conv_note=conv_note, cells=cells, overall=overall,
+        certification=cert,
         zero_failure_upper=(stats.upper_bound_zero(overall["n"], o.confidence)
                             if overall["k"] == 0 and overall["certifiable"] else None),
         certify_table=pd.DataFrame([{"target": f"{p:g}",
                                      "zero-failure n": stats.samples_to_certify(p, o.confidence)}
                                     for p in CERTIFY_TARGETS]),
-        provenance=provenance_rows(run), study_text=study_text(run) if run.study else "",
         figure_axes=fig_axes, figure_cells=fcells, pool_note=pool_note,
         ss=ss_verdict(df, window), window=window,
         worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec)
     if before_long_runs is not None:
         before_long_runs(so_far)
-    sens_asked = bool(o.sensitivities and len(df))
-    sens, sens_err = (_guarded("gain sensitivities", say, compute_sensitivities, run, df,
-                               rec.recommended_cells, say) if sens_asked else (None, None))
-    hold_asked = o.holdout > 0 and bool(rec.recommended_cells)
-    hold, hold_err = (_guarded("hold-out", say, compute_holdout, run, o, rec.recommended_cells,
-                               say, cells, design) if hold_asked else (None, None))
-    return dataclasses.replace(
-        so_far, sensitivities=sens, sensitivity_error=sens_err, sensitivities_asked=sens_asked,
-        holdout=hold, holdout_error=hold_err, holdout_samples=o.holdout if hold_asked else 0)
+    top = rec.recommended_cells
+    sens = (_guarded("gain sensitivities", say, compute_sensitivities, run, df, top, say)
+            if o.sensitivities and len(df) else None)
+    hold = (_guarded("hold-out", say, compute_holdout, run, o, top, say, cells, design)
+            if o.holdout > 0 and top else None)
+    return dataclasses.replace(so_far, sensitivities=sens, holdout=hold)
