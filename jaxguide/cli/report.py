@@ -3,30 +3,28 @@
 
 from __future__ import annotations
 
-import math
-
 from jaxguide.cli import args as checks
 from jaxguide.model import names
 
 
 def cmd_report(args) -> int:
     run_dir = checks.check_run_dir("RUN_DIR", args.run_dir)
-    worst = checks.check_min("--worst", args.worst, 0)
-    holdout = checks.check_min("--holdout", args.holdout, 0)
-    conv = checks.check_min("--conv-samples", args.conv_samples, 0)
+    for flag, value, lowest in (("--worst", args.worst, 0), ("--holdout", args.holdout, 0),
+                                ("--conv-samples", args.conv_samples, 0),
+                                ("--holdout-cells", args.holdout_cells, 1)):
+        checks.check_int(flag, value, lowest)
     checks.check_probability("--confidence", args.confidence)
     checks.check_probability("--target-p", args.target_p)
-    if args.conv_tol is not None and (not (args.conv_tol > 0) or math.isinf(args.conv_tol)):
-        raise checks.out_of_range("--conv-tol", f"{args.conv_tol:g}", "> 0, finite")
-    cells = checks.check_int("--holdout-cells", args.holdout_cells, 1)
+    if args.conv_tol is not None:
+        checks.check_number("--conv-tol", args.conv_tol, 0)
     if args.holdout_seed is not None:
         checks.check_seed("--holdout-seed", args.holdout_seed)
     checks.check_out("--out", args.out if args.out is not None else run_dir / "report")
     from jaxguide.analysis import report  # lazy: keeps --help and argument errors fast
 
     summary = report.build_report(
-        run_dir, args.out, worst=worst, holdout=holdout, confidence=args.confidence,
-        target_p=args.target_p, conv_samples=conv, holdout_cells=cells,
+        run_dir, args.out, worst=args.worst, holdout=args.holdout, confidence=args.confidence,
+        target_p=args.target_p, conv_samples=args.conv_samples, holdout_cells=args.holdout_cells,
         holdout_seed=args.holdout_seed, rerun=not args.no_rerun,
         sensitivities=not args.no_sensitivities, fig_format=args.format, figure_helpers=None,
         progress=None if args.quiet else report.PhaseBars(),
@@ -49,23 +47,22 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output directory (default RUN_DIR/report)")
     p.add_argument("--worst", type=int, default=5, metavar="N",
-                   help="tabulate and re-simulate the N engagements with the smallest margin "
-                        "(default 5)")
+                   help="tabulate and re-simulate the N engagements with the smallest margin")
     p.add_argument("--holdout", type=int, default=0, metavar="N",
                    help="run N fresh samples (new seed) for the recommended cells and report "
                         "their intervals separately (default 0: none)")
     p.add_argument("--holdout-cells", type=int, default=3, metavar="M",
-                   help="how many of the ranked recommended cells the hold-out re-runs (default 3)")
+                   help="how many of the ranked recommended cells the hold-out re-runs")
     p.add_argument("--holdout-seed", type=int, default=None, metavar="S",
                    help="seed of the hold-out samples (default: the run's seed + 1)")
     p.add_argument("--confidence", type=float, default=0.95, metavar="C",
-                   help="confidence level of all intervals (default 0.95)")
+                   help="confidence level of all intervals")
     p.add_argument("--target-p", type=float, default=1e-3, metavar="P",
-                   help="violation probability to certify with zero failures (default 1e-3)")
+                   help="violation probability to certify with zero failures")
     p.add_argument("--conv-samples", type=int, default=8, metavar="M",
                    help="engagements per cell re-simulated for the convergence time when "
                         "--conv-tol is given and is not t_settle's band (else every "
-                        "engagement's t_settle is used); default 8; 0 = leave it out")
+                        "engagement's t_settle is used); 0 = leave it out")
     p.add_argument("--conv-tol", type=float, default=None, metavar="F",
                    help="settling band of the convergence time, fraction of min(a, b) "
                         "(default: the band of the streamed metric t_settle, 0.1)")
