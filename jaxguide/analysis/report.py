@@ -1,14 +1,7 @@
-"""Statistical safety report of a sweep run: ``report.html``, ``report.md``, ``summary.json``.
-
-Input: a run directory written by ``jaxguide sweep`` (:func:`jaxguide.study.rundir.load_run`).
-Output (``--out``, default ``RUN_DIR/report``): ``report.html``, self-contained (figures
-embedded as ``data:`` URIs, inline CSS, no scripts: opens offline); ``report.md`` with the
-figures beside it in ``figures/``; ``summary.json``, the report's numbers.
-
-:func:`build_report` computes the summary
-(:func:`jaxguide.analysis.report_summary.compute_summary`), renders it
-(:func:`jaxguide.analysis.report_render.render`) and writes the files; the figures are drawn
-while the gain sensitivities and the hold-out run (:class:`jaxguide.analysis.document.FigureFiles`).
+"""Statistical safety report of a sweep run: ``report.html`` (self-contained: figures as
+``data:`` URIs, inline CSS, no scripts), ``report.md`` with ``figures/``, and ``summary.json``.
+:func:`build_report` computes the summary (:mod:`jaxguide.analysis.report_summary`), renders it
+(:mod:`jaxguide.analysis.report_render`) and writes the files.
 """
 
 from __future__ import annotations
@@ -29,28 +22,17 @@ from jaxguide.study.rundir import load_run
 
 def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: int | None = 0,
                  progress=print, **options) -> dict:
-    """Write ``report.html``, ``report.md`` (+ ``figures/``) and ``summary.json``.
+    """Write ``report.html``, ``report.md`` (+ ``figures/``) and ``summary.json`` of ``run_dir``
+    (written by ``jaxguide sweep``) to ``out`` (default ``RUN_DIR/report``).
 
-    Args:
-        run_dir: a directory written by ``jaxguide sweep``.
-        out: output directory (default ``RUN_DIR/report``).
-        fig_format: format of the figures in ``figures/``: png (150 dpi), svg or pdf.
-        figure_helpers: processes that draw the figures while the gain sensitivities and
-            the hold-out run (:class:`jaxguide.analysis.plots.FigureWriter`; None: one per core beyond the
-            first; the ``jaxguide`` command's choice, default 0 for library callers).
-        progress: a callable for progress lines (None: silent; :class:`PhaseBars`: one tqdm
-            bar per phase); its ``done`` method, if any, takes the last line.
-        **options: what the report computes, the fields of
-            :class:`jaxguide.analysis.report_summary.ReportOptions` (``worst``, ``holdout``,
-            ``confidence``, ``target_p``, ``conv_samples``, ``conv_tol``, ``holdout_cells``,
-            ``holdout_seed``, ``rerun``, ``sensitivities``).
-
-    Returns:
-        The summary dict (also written to ``summary.json``; DataFrames where the
-        file holds tables) and ``files``, the paths written.
-
-    Raises:
-        jaxguide.sim.validation.InputError: ``run_dir`` is not a finished run directory.
+    ``fig_format``: png (150 dpi), svg or pdf.  ``figure_helpers``: processes that draw the
+    figures while the gain sensitivities and the hold-out run
+    (:class:`jaxguide.analysis.plots.FigureWriter`; None: one per core beyond the first).
+    ``progress``: a callable for progress lines (None: silent; :class:`PhaseBars`: one bar per
+    phase); its ``done`` method, if any, takes the last line.  ``options``: the fields of
+    :class:`jaxguide.analysis.report_summary.ReportOptions`.  Returns the summary dict
+    (DataFrames where ``summary.json`` holds tables) with ``files``, the paths written; raises
+    :class:`jaxguide.sim.validation.InputError` if ``run_dir`` is not a finished run directory.
     """
     say = progress or (lambda *_: None)
     t_start = time.perf_counter()
@@ -92,10 +74,10 @@ class PhaseBars:
         self.bar = self._stop = None
 
     def __call__(self, msg: str) -> None:
-        self.close()
         if "warning" in msg:
-            tqdm.write(msg, file=self.stream)
+            self.done(msg)
             return
+        self.close()
         self.bar = bar = tqdm(total=None, desc=msg, file=self.stream, bar_format="{desc} [{elapsed}]")
         self._stop = stop = threading.Event()
 
