@@ -53,11 +53,6 @@ def _axes_note(axes, values) -> str:
     return f" ({text})" if text else ""
 
 
-def _error(section) -> str | None:
-    """Why a section of the summary failed (None: computed, or not asked)."""
-    return section.error if isinstance(section, Failed) else None
-
-
 # ====================================================================== the verdict
 
 def _rate_item(s: ReportSummary) -> str:
@@ -119,8 +114,10 @@ def _warnings(s: ReportSummary) -> list[str]:
             out.append(f"Warning: the paper's condition on K2 (K2 > sup|Δ|) is not met in "
                        f"{int(bad.sum())} of {len(df)} engagements ({n_cells} cell(s)): the "
                        "barrier guarantee is not proven there.")
-    for what, err in (("re-simulation", s.worst.rerun_error), ("hold-out", _error(s.holdout)),
-                      ("gain sensitivities", _error(s.sensitivities))):
+    # a section's error: only a Failed one has it
+    for what, err in (("re-simulation", s.worst.rerun_error),
+                      ("hold-out", getattr(s.holdout, "error", None)),
+                      ("gain sensitivities", getattr(s.sensitivities, "error", None))):
         if err is not None:
             out.append(f"Warning: the {what} failed ({err}).")
     return out
@@ -192,17 +189,12 @@ def _cells_section(doc: Doc, s: ReportSummary) -> None:
 
 # ====================================================================== grid maps
 
-def _margin_span(cells: pd.DataFrame) -> float:
-    """Half-range of the margin colour scale: the largest positive margin (≥ 1 m)."""
-    v = pd.to_numeric(cells.get("margin_worst", pd.Series(dtype=float)), errors="coerce").to_numpy(float)
-    v = v[np.isfinite(v) & (v > 0)]
-    return float(max(1.0, v.max())) if v.size else 1.0
-
-
 def _grid_specs(cells: pd.DataFrame) -> list:
     """(figure name, column, label, plot keywords, caption) of the per-cell maps (drawn where
     the column has a value)."""
-    span = _margin_span(cells)
+    margins = pd.to_numeric(cells.get("margin_worst", pd.Series(dtype=float)),
+                            errors="coerce").to_numpy(float)
+    span = float(np.max(margins[np.isfinite(margins)], initial=1.0))   # of the colour scale (m)
     return [
         ("grid_margin", "margin_worst", "worst margin min(b − ε, ε + a) (m)",
          dict(cmap="RdYlGn", center=0.0, vmin=-span, vmax=span, hline=0.0, hline_label="boundary"),
@@ -257,24 +249,24 @@ def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
         doc.p(f"**Gain sensitivities failed** ({sens.error}); the rest of the report "
               "is unaffected.")
         return
-    where = (f"cell {sens.cell} ({'top recommended' if sens.recommended_cell else 'no recommended cell: the first'})"
-             if sens.cell is not None else "the run's only cell")
+    which = "top recommended" if sens.recommended_cell else "no recommended cell: the first"
+    where = f"cell {sens.cell} ({which})" if sens.cell is not None else "the run's only cell"
     doc.p(f"Derivatives of the worst margin `margin_min`, the soft margin (soft-min, "
-          f"T = {sens.temperature:g} m) and `eps_ss` with respect to the gains and bounds, by automatic "
-          f"differentiation through the simulator (forward mode, `jax.jacfwd`; float64), for engagement {sens.id} of "
-          f"{where}{_axes_note(s.run.axes, sens.axis_values)}, over the first {sens.tf:g} s of flight "
-          f"(the run's dt = {sens.dt:g} s; `eps_ss` is the mean |ε| over the last "
-          f"{sens.ss_fraction:.0%} of that shortened run). `FD check`: central finite differences "
-          "(relative step 1e-5); `FD rel. error` is the larger relative error of the two derivatives, "
-          "`ok` if each agrees within 1 % (or 1e-6 absolute). "
+          f"T = {sens.temperature:g} m) and `eps_ss` with respect to the gains and bounds, by "
+          "automatic differentiation through the simulator (forward mode, `jax.jacfwd`; "
+          f"float64), for engagement {sens.id} of {where}{_axes_note(s.run.axes, sens.axis_values)}, "
+          f"over the first {sens.tf:g} s of flight (the run's dt = {sens.dt:g} s; `eps_ss` is the "
+          f"mean |ε| over the last {sens.ss_fraction:.0%} of that shortened run). `FD check`: "
+          "central finite differences (relative step 1e-5); `FD rel. error` is the larger relative "
+          "error of the two derivatives, `ok` if each agrees within 1 % (or 1e-6 absolute). "
           "`margin_min` is a minimum over time: its derivative is that of the argmin sample.")
     for n in sens.notes:
         doc.p(n)
     # With the exact sign (phi = 0) the law is discontinuous: a finite difference across a
     # switch measures a jump, not a derivative, so disagreement is "not defined", not an alarm.
     undefined = "not defined (φ = 0)" if sens.phi == 0.0 else "differs"
-    doc.table(sens.table[["parameter", "value", "d margin_min/dθ", "d eps_ss/dθ", "d soft margin/dθ",
-                          "FD rel. error", "FD check"]],
+    doc.table(sens.table[["parameter", "value", "d margin_min/dθ", "d eps_ss/dθ",
+                          "d soft margin/dθ", "FD rel. error", "FD check"]],
               fmt={"FD check": lambda v: undefined if v == "differs" else v})
 
 
@@ -295,7 +287,8 @@ def _distribution_section(doc: Doc, s: ReportSummary) -> None:
     doc.figure("ecdf_eps", "Empirical CDFs of ε_min and ε_max over each engagement; dashed "
                "lines at −a and b (the safe set).", dp.plot_eps_ecdf, _distribution_columns(s.df))
     doc.figure("margin_hist", "Histogram of the worst margin min over time of "
-               "min(b − ε, ε + a); ≤ 0 m is a violation (log counts).", dp.plot_margin_hist, _distribution_columns(s.df))
+               "min(b − ε, ε + a); ≤ 0 m is a violation (log counts).", dp.plot_margin_hist,
+               _distribution_columns(s.df))
 
 
 def _cell_list(cell_ids, cells: pd.DataFrame, axes, frac_col: str | None = None) -> str:
@@ -355,16 +348,16 @@ def _worst_figures(doc: Doc, s: ReportSummary, group, number: int, plotted: set)
     overlay = []
     for rec, (idx, row) in zip(group.records, group.rows.iterrows()):
         traj = s.worst.trajectories[idx]
-        overlay.append((f"id {rec['id']} ({rec['status']}, margin {rp.fmt_value(rec['margin_min'])} m)",
-                        traj))
+        margin = rp.fmt_value(rec["margin_min"])
+        overlay.append((f"id {rec['id']} ({rec['status']}, margin {margin} m)", traj))
         if rec["id"] in plotted:
             continue
         plotted.add(rec["id"])
         label = f"id {rec['id']}{_axes_note(s.run.axes, row)}"
         doc.h(3, f"Engagement {rec['id']} (cell {rec['cell']}, {rec['status']})")
         doc.figure(f"worst_{rec['id']}_errors", f"Engagement {rec['id']}: range error with "
-                   "−a and b, and speed error.", plots.plot_errors, traj, (float(row["a"]), float(row["b"])),
-                   title=label)
+                   "−a and b, and speed error.", plots.plot_errors, traj,
+                   (float(row["a"]), float(row["b"])), title=label)
         doc.figure(f"worst_{rec['id']}_traj3d", f"Engagement {rec['id']}: 3D trajectories of "
                    "pursuer and target.", plots.plot_trajectory_3d, traj, title=label)
     a, b = (float(u[0]) if len(u := group.rows[c].unique()) == 1 else None for c in ("a", "b"))

@@ -1,11 +1,8 @@
-"""Compute the safety report of a sweep run: every number it prints, without rendering.
-
-:func:`compute_summary` re-simulates what the report needs (the worst engagements, the
-sensitivities' engagement, the hold-out samples, and convergence times where the streamed
-``t_settle`` does not answer); :mod:`jaxguide.analysis.report_render` renders the result.  A
-section that cannot be computed (re-simulation of a run from an older schema, XLA failing:
-:data:`jaxguide.analysis.resimulate.RESIMULATION_ERRORS`) is :class:`Failed`, saying why, and
-the rest of the report is still computed.
+"""Compute the safety report of a sweep run: every number it prints, without rendering
+(:mod:`jaxguide.analysis.report_render` renders it).  A section that cannot be computed
+(re-simulation of a run from an older schema, XLA failing:
+:data:`jaxguide.analysis.resimulate.RESIMULATION_ERRORS`) is :class:`Failed`, saying why; the
+rest of the report is still computed.
 """
 
 from __future__ import annotations
@@ -139,15 +136,11 @@ class Sensitivities:
     table: pd.DataFrame         # one row per parameter: derivatives and the FD check
     long: pd.DataFrame          # tuning.gain_sensitivities' table
     wall_s: float
-    ss_fraction: float
+    ss_fraction: float          # these two only for the report's text, not in summary.json
     axis_values: dict           # grid-axis column -> value of the engagement
 
-    #: summary.json's keys (the report's text also reads ss_fraction and axis_values)
-    JSON_KEYS = ("id", "cell", "recommended_cell", "tf", "dt", "phi", "temperature",
-                 "chattering_note", "notes", "table", "long", "wall_s")
-
     def as_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.JSON_KEYS}
+        return {k: v for k, v in vars(self).items() if k not in ("ss_fraction", "axis_values")}
 
 
 @dataclasses.dataclass
@@ -460,7 +453,9 @@ def compute_holdout(run: Run, o: ReportOptions, recommended_cells: list, say,
 def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
                     before_long_runs: Callable[[ReportSummary], None] | None = None,
                     **options) -> ReportSummary:
-    """Every number of the report of ``run``; ``options``: the fields of :class:`ReportOptions`.
+    """Every number of the report of ``run``, re-simulating what it needs (the worst engagements,
+    the sensitivities' engagement, the hold-out, convergence times not streamed); ``options``:
+    the fields of :class:`ReportOptions`.
 
     ``before_long_runs`` is called with the summary so far (everything but the gain
     sensitivities and the hold-out, whose sections it leaves out) before those two are
