@@ -1,23 +1,10 @@
 """Figures of per-cell results: grid heatmaps, line and bar plots, violation maps, Pareto.
 
-The figures over engagements (CDFs, histograms, scatter, overlays) are in
-:mod:`jaxguide.analysis.distribution_plots`.  Used by the report
-(:mod:`jaxguide.analysis.report_render`) and the notebooks.  Like
-:mod:`jaxguide.analysis.plots`, every function builds a :class:`matplotlib.figure.Figure`
-without pyplot (no global state; safe in threads and tests; shows inline in
-Jupyter), returns it, and saves a PNG when given ``path``.
-
-Inputs are plain tables:
-
-* an *engagement table* (one row per engagement, the columns of the sweep's
-  ``results.parquet``: metrics such as ``eps_min``, ``margin_min``,
-  ``eps_ss``, bounds ``a``, ``b`` …), or
-* a *cell table* (one row per grid cell: the grid-axis columns plus
-  per-cell statistics, :func:`jaxguide.analysis.cells.cell_table`).
-
-Edge cases are drawn, not raised: no violations, all violations, a single
-grid axis (line plot), no grid axis (one bar), NaN rows (skipped and
-counted in the title), an empty table (a figure saying so).
+For the report (:mod:`jaxguide.analysis.report_render`) and the notebooks; the figures over
+engagements are in :mod:`jaxguide.analysis.distribution_plots`.  Like :mod:`jaxguide.analysis.plots`,
+each function builds a figure without pyplot, returns it and saves it when given ``path``.  Input: a
+cell table (:func:`jaxguide.analysis.cells.cell_table`); edge cases (a single grid axis or none, NaN
+rows, an empty table) are drawn, not raised.
 """
 
 from __future__ import annotations
@@ -81,23 +68,21 @@ QUANTITIES = {
 }
 
 
-_COMPONENTS = {"_x": "x", "_y": "y", "_z": "z", "_r": "r", "_gamma": r"\gamma", "_chi": r"\chi"}
+#: suffixes of a per-channel column (``disturbance.amp_gamma``) and how its label names the channel
+_CHANNELS = {"_x": " [x]", "_y": " [y]", "_z": " [z]", "_r": " [r]", "_gamma": r", $\gamma$ channel",
+             "_chi": r", $\chi$ channel"}
 
 
 def axis_label(name: str) -> str:
     """'symbol (unit)' for a column name such as ``K1``, ``grid.K1``,
     ``grid.disturbance.amp_scale`` or ``disturbance.amp_gamma``; unknown names unchanged."""
     key = str(name).split(".")[-1]
-    if key in QUANTITIES:
-        sym, unit = QUANTITIES[key]
-        return f"{sym} ({unit})" if unit else sym
-    for suffix, comp in _COMPONENTS.items():
-        if key.endswith(suffix) and key[: -len(suffix)] in QUANTITIES:
-            sym, unit = QUANTITIES[key[: -len(suffix)]]
-            sym = f"{sym}, ${comp}$ channel" if comp.startswith("\\") or len(comp) > 1 else f"{sym} [{comp}]"
-            return f"{sym} ({unit})" if unit else sym
-    name = str(name)
-    return name[len("grid."):] if name.startswith("grid.") else name
+    for suffix, channel in (("", ""), *_CHANNELS.items()):
+        quantity = key[:len(key) - len(suffix)]
+        if key.endswith(suffix) and quantity in QUANTITIES:
+            sym, unit = QUANTITIES[quantity]
+            return f"{sym}{channel} ({unit})" if unit else sym + channel
+    return str(name).removeprefix("grid.")
 
 
 def fmt_value(v) -> str:
@@ -119,28 +104,38 @@ def _yerr(yv, lo, hi) -> np.ndarray:
 # -------------------------------------------------------------- grid views
 
 def _norm(values, kind: str, vmin=None, vmax=None, center=None):
+    """A colour scale from ``vmin`` to ``vmax``, by default over the finite values (the positive
+    ones for ``kind`` "log"), diverging from ``center`` if given."""
     fin = values[np.isfinite(values)]
-    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else 0.0)
+    if kind == "log":
+        fin = fin[fin > 0]
+    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else 1e-3 if kind == "log" else 0.0)
     hi = vmax if vmax is not None else (float(fin.max()) if fin.size else 1.0)
     if kind == "log":
-        pos = fin[fin > 0]
-        lo = vmin if vmin is not None else (float(pos.min()) if pos.size else 1e-3)
-        hi = vmax if vmax is not None else (float(pos.max()) if pos.size else 1.0)
-        if hi <= lo:
-            hi = lo * 10.0
-        return LogNorm(lo, hi)
+        return LogNorm(lo, hi if hi > lo else lo * 10.0)
     if center is not None:
-        lo, hi = min(lo, center - 1e-9), max(hi, center + 1e-9)
-        return TwoSlopeNorm(vcenter=center, vmin=lo, vmax=hi)
-    if hi <= lo:
-        lo, hi = lo - 0.5, hi + 0.5
-    return Normalize(lo, hi)
+        return TwoSlopeNorm(vcenter=center, vmin=min(lo, center - 1e-9), vmax=max(hi, center + 1e-9))
+    return Normalize(lo, hi) if hi > lo else Normalize(lo - 0.5, hi + 0.5)
 
 
-def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cmap,
-                  text: str | None):
-    """Draw one heatmap panel of ``value`` over ``x`` × ``y``, each cell annotated with
-    ``text`` (a format string over the row's columns); returns the image (for a colorbar)."""
+class _CellText:
+    """A cell's value in an annotation format string: ``{col}`` prints :func:`fmt_value`, a format
+    spec formats the number (NaN as '—')."""
+
+    def __init__(self, v):
+        self.v = v
+
+    def __format__(self, spec):
+        try:
+            f = float(self.v)
+        except (TypeError, ValueError):
+            return format(str(self.v), spec)
+        return format(f, spec) if spec and not math.isnan(f) else fmt_value(f)
+
+
+def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cmap, text: str | None):
+    """Draw one heatmap panel of ``value`` over ``x`` × ``y``, each cell annotated with ``text``
+    (a format string over the row's columns, else the value); returns the image (for a colorbar)."""
     cells = cells.dropna(subset=[x, y])
     xs, ys = np.sort(cells[x].unique()), np.sort(cells[y].unique())
     rows, cols = np.searchsorted(ys, cells[y]), np.searchsorted(xs, cells[x])
@@ -152,26 +147,40 @@ def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cma
     Z = np.where(np.isposinf(Z), hi_c + abs(hi_c) + 1.0, Z)
     Z = np.ma.masked_where(~(Z > 0) if isinstance(norm, LogNorm) else ~np.isfinite(Z), Z)
     im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cm, norm=norm, interpolation="nearest")
-    ax.set_xticks(range(len(xs)), [fmt_value(v) for v in xs],
-                  rotation=45 if len(xs) > 6 else 0)
+    ax.set_xticks(range(len(xs)), [fmt_value(v) for v in xs], rotation=45 if len(xs) > 6 else 0)
     ax.set_yticks(range(len(ys)), [fmt_value(v) for v in ys])
     ax.set_xlabel(axis_label(x))
     ax.set_ylabel(axis_label(y))
     if text is not None and len(xs) * len(ys) <= 144:
-        fs = 9 if len(xs) <= 6 else 7
         for i, j, rec in zip(rows, cols, cells.to_dict("records")):
-            dark = Z[i, j] is not np.ma.masked and _luminance(cm(norm(Z[i, j]))) < 0.5
-            ax.text(j, i, _cell_text(text, rec, value), ha="center", va="center", fontsize=fs,
+            try:
+                label = text.format(**{str(k): _CellText(v) for k, v in rec.items()})
+            except (KeyError, ValueError, IndexError):
+                label = fmt_value(rec[value])
+            red, green, blue, _ = cm(norm(Z[i, j])) if Z[i, j] is not np.ma.masked else (1, 1, 1, 1)
+            dark = 0.299 * red + 0.587 * green + 0.114 * blue < 0.5     # luminance of the cell
+            ax.text(j, i, label, ha="center", va="center", fontsize=9 if len(xs) <= 6 else 7,
                     color="white" if dark else "black")
     return im
 
 
-def _cell_text(text: str, rec: dict, value: str) -> str:
-    """``text`` formatted over a cell's columns (:class:`_TextVal`); the value if it does not fit."""
-    try:
-        return text.format(**{str(k): _TextVal(v) for k, v in rec.items()})
-    except (KeyError, ValueError, IndexError):
-        return fmt_value(rec[value])
+def _slices(cells: pd.DataFrame, slice_by: str | None) -> list:
+    """(cells, title) of each panel: one per value of the grid axis ``slice_by``, or all cells."""
+    if slice_by is None:
+        return [(cells, None)]
+    return [(cells[cells[slice_by] == s], f"{axis_label(slice_by)} = {fmt_value(s)}")
+            for s in np.sort(cells[slice_by].dropna().unique())]
+
+
+def _heatmaps(rows, slices, x: str, y: str, panels, norm, cmap: str):
+    """A row of heatmap panels per slice (:func:`_slices`), one per ``(value, text, title)`` of
+    ``panels``, on one colour scale; returns an image for the colorbar."""
+    for row, (sub, where) in zip(rows, slices):
+        for ax, (value, text, title) in zip(row, panels):
+            im = _heatmap_axes(ax, sub, x, y, value, norm, cmap, text)
+            if title or where:
+                ax.set_title("\n".join(t for t in (title, where) if t), fontsize=11)
+    return im
 
 
 def _heatmap_figure(cells, x: str, w: float, h: float, nrow: int, ncol: int, title: bool,
@@ -194,29 +203,6 @@ def _colorbar(fig, im, label: str, extend: str = "neither", ax=None) -> None:
     fig.colorbar(im, cax=cax, ax=ax, shrink=0.9, extend=extend).set_label(label)
 
 
-def _luminance(rgba) -> float:
-    r, g, b = rgba[:3]
-    return 0.299 * r + 0.587 * g + 0.114 * b
-
-
-class _TextVal:
-    """A value that formats with a format spec, or with :func:`fmt_value` for ``{x}``."""
-
-    def __init__(self, v):
-        self.v = v
-
-    def __format__(self, spec):
-        if not spec:
-            return fmt_value(self.v)
-        try:
-            f = float(self.v)
-        except (TypeError, ValueError):
-            return format(str(self.v), spec)
-        if math.isnan(f):
-            return "—"
-        return format(f, spec)
-
-
 @_styled
 def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label: str,
                       title: str | None = None, cmap: str = "viridis", scale: str = "linear",
@@ -234,28 +220,23 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
         slice_by: a third grid axis: one panel per value, shared colour scale.
         ax: draw the first panel into this axes (of the caller's figure) instead.
     """
-    if text == "{%s}":
-        text = "{" + value + "}"
-    slices = [None] if slice_by is None else list(np.sort(cells[slice_by].dropna().unique()))
+    slices = _slices(cells, slice_by)
     if ax is not None:
-        fig, axes, slices = ax.figure, [ax], slices[:1]
+        fig, rows = ax.figure, [[ax]]
     else:
         ncol = min(len(slices), 3)
         nrow = math.ceil(len(slices) / ncol)
         fig, grid = _heatmap_figure(cells, x, *(figsize or (5.6 * ncol + 1.2, 4.6 * nrow)),
                                     nrow, ncol, bool(title), int(slice_by is not None))
-        axes = list(grid.ravel())
-        for extra in axes[len(slices):]:
+        rows = grid.reshape(-1, 1)
+        for extra in grid.ravel()[len(slices):]:
             extra.set_visible(False)
     if not len(cells) or value not in cells:
-        return _empty(axes[0], f"no data for {value}", path)
+        return _empty(rows[0][0], f"no data for {value}", path)
     vals = np.asarray(cells[value], dtype=float)
     norm = _norm(vals, scale, vmin, vmax, center)
-    for a_, s in zip(axes, slices):
-        im = _heatmap_axes(a_, cells if s is None else cells[cells[slice_by] == s],
-                           x, y, value, norm, cmap, text)
-        if s is not None:
-            a_.set_title(f"{axis_label(slice_by)} = {fmt_value(s)}", fontsize=11)
+    text = "{" + value + "}" if text == "{%s}" else text
+    im = _heatmaps(rows, slices, x, y, [(value, text, None)], norm, cmap)
     fin = vals[np.isfinite(vals)]
     under = bool(np.any(np.isneginf(vals)) or (fin.size and fin.min() < norm.vmin))
     over = bool(np.any(np.isposinf(vals)) or (fin.size and fin.max() > norm.vmax))
@@ -389,21 +370,14 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
         ax.set_title(title or "violation probability per cell")
         return _finish(fig, path)
     slice_by = axes[2] if len(axes) > 2 else None
-    nslice = 1 if slice_by is None else cells[slice_by].nunique()
-    fig, grid = _heatmap_figure(cells, axes[0], 11.5, 4.6 * nslice, nslice, 2, True,
+    slices = _slices(cells, slice_by)
+    fig, grid = _heatmap_figure(cells, axes[0], 11.5, 4.6 * len(slices), len(slices), 2, True,
                                 1 + (slice_by is not None))
-    slices = [None] if slice_by is None else list(np.sort(cells[slice_by].unique()))
     fin = np.concatenate([_num(cells["p_hat"]), _num(cells["upper"])])
-    fin = fin[np.isfinite(fin)]
-    vmax = max(float(fin.max()) if fin.size else 0.0, 1e-3)
-    norm = Normalize(0.0, vmax)
-    for row, s in zip(grid, slices):
-        sub = cells if s is None else cells[cells[slice_by] == s]
-        im = _heatmap_axes(row[0], sub, axes[0], axes[1], "p_hat", norm, "Reds", "{k:.0f}/{n:.0f}")
-        _heatmap_axes(row[1], sub, axes[0], axes[1], "upper", norm, "Reds", "≤{upper:.2g}")
-        suffix = "" if s is None else f"\n{axis_label(slice_by)} = {fmt_value(s)}"
-        row[0].set_title("observed violation rate k/n" + suffix, fontsize=11)
-        row[1].set_title(f"exact one-sided {pct} upper bound" + suffix, fontsize=11)
+    norm = Normalize(0.0, max(float(fin[np.isfinite(fin)].max(initial=0.0)), 1e-3))
+    im = _heatmaps(grid, slices, axes[0], axes[1], [
+        ("p_hat", "{k:.0f}/{n:.0f}", "observed violation rate k/n"),
+        ("upper", "≤{upper:.2g}", f"exact one-sided {pct} upper bound")], norm, "Reds")
     _colorbar(fig, im, "violation probability")
     fig.suptitle(title or "violation probability per grid cell")
     return _finish(fig, path)
