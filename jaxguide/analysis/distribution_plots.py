@@ -1,12 +1,9 @@
-"""Figures over the engagements of a run: ε CDFs, the margin histogram, ε_ss against
-its bounds, and overlaid range errors of the worst engagements.
+"""Figures over the engagements of a run: ε CDFs, the margin histogram, ε_ss against its bounds,
+and the range errors of the worst engagements overlaid.
 
-Like :mod:`jaxguide.analysis.plots` and :mod:`jaxguide.analysis.report_plots`,
-every function builds a :class:`matplotlib.figure.Figure` without pyplot,
-returns it, and saves a PNG when given ``path``.  Input: an *engagement table*
-(the columns of the sweep's ``results.parquet``) or trajectory tables.
-Non-finite engagements are left out of the distributions (and counted in the
-title); an empty table gives a figure saying so.
+Built like :mod:`jaxguide.analysis.report_plots`, from an engagement table (the columns of the
+sweep's ``results.parquet``) or trajectory tables.  Non-finite engagements are left out of the
+distributions (and counted in the title).
 """
 
 from __future__ import annotations
@@ -21,12 +18,6 @@ from matplotlib.figure import Figure
 
 from jaxguide.analysis.plots import _bound_lines, _empty, _finish, _num, _styled, fixed_figure
 from jaxguide.analysis.stats import ecdf
-
-
-def _scalar_or_none(v):
-    """The single value of a column if it is constant (finite), else None."""
-    u = np.unique(_num(v)[np.isfinite(_num(v))]) if np.size(v) else np.array([])
-    return float(u[0]) if u.size == 1 else None
 
 
 def finite_rows(df: pd.DataFrame) -> tuple[pd.DataFrame, int]:
@@ -45,12 +36,11 @@ def _dropped_note(n: int) -> str:
     return f" ({n} non-finite engagement{'s' if n != 1 else ''} left out)" if n else ""
 
 
-def _bounds_of(df: pd.DataFrame, a=None, b=None):
-    """(a, b, normalized): scalar bounds if constant, else normalize ε by them."""
-    a = a if a is not None else (_scalar_or_none(df["a"]) if "a" in df else None)
-    b = b if b is not None else (_scalar_or_none(df["b"]) if "b" in df else None)
-    normalized = (a is None or b is None) and "a" in df and "b" in df
-    return a, b, normalized
+def _constant(df: pd.DataFrame, col: str) -> float | None:
+    """The one finite value of a column (a bound that is not swept), else None."""
+    values = np.unique(_num(df[col])) if col in df else np.array([])
+    values = values[np.isfinite(values)]
+    return float(values[0]) if values.size == 1 else None
 
 
 @_styled
@@ -62,36 +52,34 @@ def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = No
     as ε_min/a and ε_max as ε_max/b, with the bounds at −1 and +1.
     """
     fig, ((ax1, ax2),) = fixed_figure(10.5, 4.4, 1, 2, top=0.75, wgap=0.6)   # same y: one label
-    a, b, normalized = _bounds_of(df, a, b)
+    a = _constant(df, "a") if a is None else a
+    b = _constant(df, "b") if b is None else b
+    normalized = (a is None or b is None) and "a" in df and "b" in df
     df, dropped = finite_rows(df)
     if not len(df):
         _empty(ax1, "no engagements")
         return _empty(ax2, "no engagements", path)
     lo, hi = _num(df["eps_min"]), _num(df["eps_max"])
     if normalized:
-        lo, hi = lo / _num(df["a"]), hi / _num(df["b"])
-        a_mark, b_mark, unit = 1.0, 1.0, ""
-    else:
-        a_mark, b_mark, unit = a, b, " (m)"
-    panels = ((ax1, lo, r"$\epsilon_{min}$" + ("/a" if normalized else ""),
-               None if a_mark is None else -a_mark, "−a", "tab:red"),
-              (ax2, hi, r"$\epsilon_{max}$" + ("/b" if normalized else ""), b_mark, "b", "k"))
-    for ax, vals, name, mark, mark_name, colour in panels:
+        lo, hi, a, b = lo / _num(df["a"]), hi / _num(df["b"]), 1.0, 1.0
+    unit = "" if normalized else " m"
+    for ax, vals, name, mark, mark_name, colour in (
+            (ax1, lo, r"$\epsilon_{min}$" + "/a" * normalized, None if a is None else -a, "−a", "tab:red"),
+            (ax2, hi, r"$\epsilon_{max}$" + "/b" * normalized, b, "b", "k")):
         x, F = ecdf(vals)
-        nbad = int(np.sum(~np.isfinite(vals)))
         if x.size:
             ax.step(np.concatenate([[x[0]], x]), np.concatenate([[0.0], F]), where="post",
                     color="tab:blue", lw=1.5, label=f"ECDF (n = {x.size})")
         else:
             _empty(ax, "no finite values")
         if mark is not None:
-            ax.axvline(mark, color=colour, ls="--", lw=1.3,
-                       label=f"{mark_name} = {mark:g}" + ("" if normalized else " m"))
-        ax.set_xlabel(name + unit)
+            ax.axvline(mark, color=colour, ls="--", lw=1.3, label=f"{mark_name} = {mark:g}{unit}")
+        ax.set_xlabel(name + ("" if normalized else " (m)"))
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
         ax.legend(loc="best")
-        ax.set_title(f"{name}" + (f" ({nbad} non-finite left out)" if nbad else ""))
+        nbad = int(np.sum(~np.isfinite(vals)))
+        ax.set_title(name + (f" ({nbad} non-finite left out)" if nbad else ""))
     ax1.set_ylabel("fraction of engagements ≤ x")
     fig.suptitle((title or "extremes of the range error ε over each engagement") + _dropped_note(dropped))
     return _finish(fig, path)
@@ -110,7 +98,7 @@ def plot_margin_hist(df: pd.DataFrame, bins: int = 40, title: str | None = None,
     lo, hi = float(fin.min()), float(fin.max())
     if hi - lo < 1e-9:
         lo, hi = lo - 0.5, hi + 0.5
-    edges = np.linspace(min(lo, 0.0) if lo < 0 else lo, hi, bins + 1)
+    edges = np.linspace(lo, hi, bins + 1)
     ok, bad = fin[fin > 0], fin[fin <= 0]
     ax.hist(ok, bins=edges, color="tab:blue", alpha=0.85, label=f"safe ({ok.size})")
     if bad.size:
@@ -140,33 +128,28 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
     """
     ax = fixed_figure(6.8, 6.0, left=0.95, top=0.65)[1][0, 0]
     df, dropped = finite_rows(df)
-    present = [(c, lab) for c, lab in bound_cols if c in df]
-    if not len(df) or "eps_ss" not in df or not present:
+    bounds = [(_num(df[col]), lab) for col, lab in bound_cols if col in df]
+    if not len(df) or "eps_ss" not in df or not bounds:
         return _empty(ax, "no eps_ss / bound columns", path)
     y = _num(df["eps_ss"])
     if floor is None:
-        pos = [y[y > 0]] + [_num(df[c])[_num(df[c]) > 0] for c, _ in present]
-        pos = np.concatenate(pos)
+        pos = np.concatenate([v[v > 0] for v in (y, *(x for x, _ in bounds))])
         floor = float(pos.min()) / 2 if pos.size else 1e-4
-    allv = [y]
-    markers = ("o", "s", "^")
-    colours = ("tab:blue", "tab:orange", "tab:green")
-    for (col, lab), mk, colour in zip(present, markers, colours):
-        x = _num(df[col])
+    shown = [np.maximum(y[np.isfinite(y)], floor)]
+    for (x, lab), marker, colour in zip(bounds, "os^", ("tab:blue", "tab:orange", "tab:green")):
         ok = np.isfinite(x) & np.isfinite(y)
-        xc, yc = np.maximum(x[ok], floor), np.maximum(y[ok], floor)
-        at_floor = (x[ok] <= floor) | (y[ok] <= floor)
-        holds = y[ok] <= x[ok]
-        frac = holds.mean() if ok.any() else math.nan
-        ax.scatter(xc[~at_floor], yc[~at_floor], s=10, marker=mk, color=colour, alpha=0.5,
+        xo, yo = x[ok], y[ok]
+        at_floor = (xo <= floor) | (yo <= floor)
+        frac = np.mean(yo <= xo) if ok.any() else math.nan
+        xo, yo = np.maximum(xo, floor), np.maximum(yo, floor)
+        ax.scatter(xo[~at_floor], yo[~at_floor], s=10, marker=marker, color=colour, alpha=0.5,
                    label=f"{lab}: holds in {frac:.1%} of {ok.sum()}")
         if at_floor.any():
-            ax.scatter(xc[at_floor], yc[at_floor], s=22, marker=mk, facecolor="none",
+            ax.scatter(xo[at_floor], yo[at_floor], s=22, marker=marker, facecolor="none",
                        edgecolor=colour, label=f"{lab}: {at_floor.sum()} at floor {floor:.2g} m (value ≤ 0)")
-        allv.append(xc)
-    fin = np.concatenate([np.maximum(v[np.isfinite(v)], floor) for v in allv])
-    lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (floor, 1.0)
-    lo, hi = lo / 2, hi * 2
+        shown.append(xo)
+    shown = np.concatenate(shown)
+    lo, hi = (float(shown.min()) / 2, float(shown.max()) * 2) if shown.size else (floor / 2, 2.0)
     ax.plot([lo, hi], [lo, hi], "k--", lw=1.0, label="y = x (bound met with equality)")
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -180,8 +163,6 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
     ax.legend(loc="upper left", fontsize=9)
     return _finish(ax.figure, path)
 
-
-# -------------------------------------------------------------- worst cases
 
 @_styled
 def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None, b: float | None,

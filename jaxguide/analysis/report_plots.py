@@ -23,48 +23,28 @@ from jaxguide.analysis.plots import _empty, _finish, _num, _styled, fixed_figure
 
 # -------------------------------------------------------------- labels and units
 
-#: symbol and unit of the quantities that appear as grid axes or metrics
-#: (keyed by the last dotted component of a column name).
+#: symbol and unit of the quantities that appear as grid axes or metrics (keyed by the last dotted
+#: component of a column name), a line per kind: gains, safe set, limits, initial conditions, target
+#: and disturbance, timing, metrics.
 QUANTITIES = {
-    "K1": (r"$K_1$", r"m$^{-2}$ s$^{-1}$"),
-    "K2": (r"$K_2$", r"m/s$^2$"),
-    "K_v": (r"$K_v$", r"s$^{-1}$"),
-    "w1": (r"$w_1$", ""),
-    "w2": (r"$w_2$", ""),
-    "phi": (r"$\phi$ (boundary layer)", "m/s"),
-    "a": (r"$a$", "m"),
-    "b": (r"$b$", "m"),
-    "r_d": (r"$r_d$", "m"),
-    "V_d": (r"$V_d$", "m/s"),
-    "a_lat_max": (r"$a_{lat,max}$", r"m/s$^2$"),
-    "a_r_max": (r"$a_{r,max}$", r"m/s$^2$"),
+    "K1": (r"$K_1$", r"m$^{-2}$ s$^{-1}$"), "K2": (r"$K_2$", r"m/s$^2$"), "K_v": (r"$K_v$", r"s$^{-1}$"),
+    "w1": (r"$w_1$", ""), "w2": (r"$w_2$", ""), "phi": (r"$\phi$ (boundary layer)", "m/s"),
+    "a": (r"$a$", "m"), "b": (r"$b$", "m"), "r_d": (r"$r_d$", "m"), "V_d": (r"$V_d$", "m/s"),
+    "a_lat_max": (r"$a_{lat,max}$", r"m/s$^2$"), "a_r_max": (r"$a_{r,max}$", r"m/s$^2$"),
     "D_min": (r"$D_{min}$", ""),
-    "r0": (r"$r_0$", "m"),
-    "theta0": (r"$\theta_0$", "rad"),
-    "psi0": (r"$\psi_0$", "rad"),
-    "V_P0": (r"$V_P(0)$", "m/s"),
-    "gamma_P0": (r"$\gamma_P(0)$", "rad"),
-    "chi_P0": (r"$\chi_P(0)$", "rad"),
+    "r0": (r"$r_0$", "m"), "theta0": (r"$\theta_0$", "rad"), "psi0": (r"$\psi_0$", "rad"),
+    "V_P0": (r"$V_P(0)$", "m/s"), "gamma_P0": (r"$\gamma_P(0)$", "rad"), "chi_P0": (r"$\chi_P(0)$", "rad"),
     "V_T0": (r"$V_T(0)$", "m/s"),
-    "body_amax": (r"target $a_{max}$", r"m/s$^2$"),
-    "rand_amp": (r"disturbance amplitude", r"m/s$^2$"),
-    "amp": (r"disturbance amplitude", r"m/s$^2$"),
-    "body_amax_scale": ("target maneuver scale", "×"),
-    "sin_amp_scale": ("target sinusoid scale", "×"),
-    "amp_scale": ("disturbance scale", "×"),
-    "rand_amp_scale": ("random disturbance scale", "×"),
-    "body_hold": ("maneuver hold time", "s"),
-    "rand_hold": ("disturbance hold time", "s"),
-    "omega": (r"disturbance $\omega$", "rad/s"),
-    "guidance_period_steps": ("guidance period", "steps"),
-    "guidance_dt": ("guidance period", "s"),
+    "body_amax": (r"target $a_{max}$", r"m/s$^2$"), "rand_amp": (r"disturbance amplitude", r"m/s$^2$"),
+    "amp": (r"disturbance amplitude", r"m/s$^2$"), "body_amax_scale": ("target maneuver scale", "×"),
+    "sin_amp_scale": ("target sinusoid scale", "×"), "amp_scale": ("disturbance scale", "×"),
+    "rand_amp_scale": ("random disturbance scale", "×"), "body_hold": ("maneuver hold time", "s"),
+    "rand_hold": ("disturbance hold time", "s"), "omega": (r"disturbance $\omega$", "rad/s"),
+    "guidance_period_steps": ("guidance period", "steps"), "guidance_dt": ("guidance period", "s"),
     "dt": (r"$\Delta t$", "s"),
-    "eps_min": (r"$\epsilon_{min}$", "m"),
-    "eps_max": (r"$\epsilon_{max}$", "m"),
-    "eps_ss": (r"$\epsilon_{ss}$", "m"),
-    "margin_min": ("worst margin", "m"),
-    "effort": (r"effort $\int J\,dt$", r"m$^2$/s$^3$"),
-    "t_conv": ("convergence time", "s"),
+    "eps_min": (r"$\epsilon_{min}$", "m"), "eps_max": (r"$\epsilon_{max}$", "m"),
+    "eps_ss": (r"$\epsilon_{ss}$", "m"), "margin_min": ("worst margin", "m"),
+    "effort": (r"effort $\int J\,dt$", r"m$^2$/s$^3$"), "t_conv": ("convergence time", "s"),
 }
 
 
@@ -172,15 +152,21 @@ def _slices(cells: pd.DataFrame, slice_by: str | None) -> list:
             for s in np.sort(cells[slice_by].dropna().unique())]
 
 
-def _heatmaps(rows, slices, x: str, y: str, panels, norm, cmap: str):
+def _heatmaps(fig, rows, slices, x: str, y: str, panels, norm, cmap: str, label: str,
+              extend: str = "neither", ax=None) -> None:
     """A row of heatmap panels per slice (:func:`_slices`), one per ``(value, text, title)`` of
-    ``panels``, on one colour scale; returns an image for the colorbar."""
+    ``panels``, and their colorbar: in the right margin of a :func:`fixed_figure`, as tall as its
+    axes, or, with ``ax`` (a caller's axes), taking its room from them."""
     for row, (sub, where) in zip(rows, slices):
-        for ax, (value, text, title) in zip(row, panels):
-            im = _heatmap_axes(ax, sub, x, y, value, norm, cmap, text)
+        for panel, (value, text, title) in zip(row, panels):
+            im = _heatmap_axes(panel, sub, x, y, value, norm, cmap, text)
             if title or where:
-                ax.set_title("\n".join(t for t in (title, where) if t), fontsize=11)
-    return im
+                panel.set_title("\n".join(t for t in (title, where) if t), fontsize=11)
+    cax = None
+    if ax is None:
+        sp, w = fig.subplotpars, fig.get_figwidth()
+        cax = fig.add_axes((sp.right + 0.2 / w, sp.bottom, 0.2 / w, sp.top - sp.bottom))
+    fig.colorbar(im, cax=cax, ax=ax, shrink=0.9, extend=extend).set_label(label)
 
 
 def _heatmap_figure(cells, x: str, w: float, h: float, nrow: int, ncol: int, title: bool,
@@ -191,16 +177,6 @@ def _heatmap_figure(cells, x: str, w: float, h: float, nrow: int, ncol: int, tit
     rotated = 0.5 if x in cells and cells[x].nunique() > 6 else 0.0
     return fixed_figure(w, h, nrow, ncol, right=1.35, top=0.2 + 0.25 * title + 0.22 * panel_lines,
                         bottom=0.6 + rotated, hgap=0.5 + 0.22 * panel_lines + rotated)
-
-
-def _colorbar(fig, im, label: str, extend: str = "neither", ax=None) -> None:
-    """A colorbar in the right margin of a :func:`fixed_figure`, as tall as its axes; with
-    ``ax`` (a caller's axes) one that takes its room from them."""
-    cax = None
-    if ax is None:
-        sp, w = fig.subplotpars, fig.get_figwidth()
-        cax = fig.add_axes((sp.right + 0.2 / w, sp.bottom, 0.2 / w, sp.top - sp.bottom))
-    fig.colorbar(im, cax=cax, ax=ax, shrink=0.9, extend=extend).set_label(label)
 
 
 @_styled
@@ -236,11 +212,9 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
     vals = np.asarray(cells[value], dtype=float)
     norm = _norm(vals, scale, vmin, vmax, center)
     text = "{" + value + "}" if text == "{%s}" else text
-    im = _heatmaps(rows, slices, x, y, [(value, text, None)], norm, cmap)
-    fin = vals[np.isfinite(vals)]
-    under = bool(np.any(np.isneginf(vals)) or (fin.size and fin.min() < norm.vmin))
-    over = bool(np.any(np.isposinf(vals)) or (fin.size and fin.max() > norm.vmax))
-    _colorbar(fig, im, label, ("neither", "min", "max", "both")[under + 2 * over], ax)
+    under, over = bool(np.any(vals < norm.vmin)), bool(np.any(vals > norm.vmax))    # ±∞ included
+    _heatmaps(fig, rows, slices, x, y, [(value, text, None)], norm, cmap, label,
+              ("neither", "min", "max", "both")[under + 2 * over], ax)
     if title:
         fig.suptitle(title)
     return _finish(fig, path)
@@ -375,10 +349,10 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
                                 1 + (slice_by is not None))
     fin = np.concatenate([_num(cells["p_hat"]), _num(cells["upper"])])
     norm = Normalize(0.0, max(float(fin[np.isfinite(fin)].max(initial=0.0)), 1e-3))
-    im = _heatmaps(grid, slices, axes[0], axes[1], [
+    _heatmaps(fig, grid, slices, axes[0], axes[1], [
         ("p_hat", "{k:.0f}/{n:.0f}", "observed violation rate k/n"),
-        ("upper", "≤{upper:.2g}", f"exact one-sided {pct} upper bound")], norm, "Reds")
-    _colorbar(fig, im, "violation probability")
+        ("upper", "≤{upper:.2g}", f"exact one-sided {pct} upper bound")], norm, "Reds",
+        "violation probability")
     fig.suptitle(title or "violation probability per grid cell")
     return _finish(fig, path)
 
