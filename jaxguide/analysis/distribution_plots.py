@@ -1,10 +1,7 @@
-"""Figures over the engagements of a run: ε CDFs, the margin histogram, ε_ss against its bounds,
-and the range errors of the worst engagements overlaid.
-
-Built like :mod:`jaxguide.analysis.report_plots`, from an engagement table (the columns of the
-sweep's ``results.parquet``) or trajectory tables.  Non-finite engagements are left out of the
-distributions (and counted in the title).
-"""
+"""Figures over the engagements of a run (the columns of the sweep's ``results.parquet``): ε CDFs,
+the margin histogram, ε_ss against its bounds, the range errors of the worst engagements.  Built
+like :mod:`jaxguide.analysis.report_plots`; non-finite engagements are left out of the
+distributions and counted in the title."""
 
 from __future__ import annotations
 
@@ -108,7 +105,8 @@ def plot_margin_hist(df: pd.DataFrame, bins: int = 40, title: str | None = None,
     ax.set_yscale("log")
     ax.set_xlabel("worst margin to the safe-set boundary, min(b − ε, ε + a) (m)")
     ax.set_ylabel("engagements")
-    ax.set_title((title or "distribution of the worst margin") + _dropped_note(dropped + int(v.size - fin.size)))
+    ax.set_title((title or "distribution of the worst margin")
+                 + _dropped_note(dropped + int(v.size - fin.size)))
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     return _finish(ax.figure, path)
@@ -145,8 +143,8 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
         ax.scatter(xo[~at_floor], yo[~at_floor], s=10, marker=marker, color=colour, alpha=0.5,
                    label=f"{lab}: holds in {frac:.1%} of {ok.sum()}")
         if at_floor.any():
-            ax.scatter(xo[at_floor], yo[at_floor], s=22, marker=marker, facecolor="none",
-                       edgecolor=colour, label=f"{lab}: {at_floor.sum()} at floor {floor:.2g} m (value ≤ 0)")
+            ax.scatter(xo[at_floor], yo[at_floor], s=22, marker=marker, facecolor="none", edgecolor=colour,
+                       label=f"{lab}: {at_floor.sum()} at floor {floor:.2g} m (value ≤ 0)")
         shown.append(xo)
     shown = np.concatenate(shown)
     lo, hi = (float(shown.min()) / 2, float(shown.max()) * 2) if shown.size else (floor / 2, 2.0)
@@ -167,31 +165,24 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
 @_styled
 def plot_error_overlay(runs: Sequence[tuple[str, pd.DataFrame]], a: float | None, b: float | None,
                        title: str | None = None, path=None) -> Figure:
-    """ε(t) of several engagements in one panel, with −a and b (the worst cases).
-
-    Args:
-        runs: ``(label, trajectory table)`` pairs (columns ``t, eps``; see
-            :func:`jaxguide.sim.trajectory.to_frame`).
-    """
+    """ε(t) of several engagements in one panel, with −a and b (the worst cases); ``runs``:
+    ``(label, trajectory table)`` pairs (columns ``t, eps``; :func:`jaxguide.sim.trajectory.to_frame`)."""
     ax = fixed_figure(9.0, 5.0)[1][0, 0]
     if not runs:
         return _empty(ax, "no engagements", path)
-    cmap = mpl.colormaps["tab10"]
-    lo_all, hi_all = [], []
-    for i, (lab, tr) in enumerate(runs):
-        t, e = _num(tr["t"]), _num(tr["eps"])
-        ax.plot(t, e, lw=1.1, color=cmap(i % 10), label=lab)
-        if np.isfinite(e).any():
-            lo_all.append(np.nanmin(e))
-            hi_all.append(np.nanmax(e))
+    colours = mpl.colormaps["tab10"]
+    eps = [_num(tr["eps"]) for _, tr in runs]
+    for i, ((lab, tr), e) in enumerate(zip(runs, eps)):
+        ax.plot(_num(tr["t"]), e, lw=1.1, color=colours(i % 10), label=lab)
     _bound_lines(ax, a, b)
-    if lo_all:
+    eps = [e for e in eps if np.isfinite(e).any()]
+    if eps:
+        low, high = min(np.nanmin(e) for e in eps), max(np.nanmax(e) for e in eps)
         span = 3.0 * max(a or 0.0, b or 0.0, 1.0)
-        lo = max(min(min(lo_all), -(a or 0.0)), -span)
-        hi = min(max(max(hi_all), b or 0.0), span)
+        lo, hi = max(min(low, -(a or 0.0)), -span), min(max(high, b or 0.0), span)
         pad = 0.08 * (hi - lo if hi > lo else 1.0)
         ax.set_ylim(lo - pad, hi + pad)
-        if min(lo_all) < -span or max(hi_all) > span:
+        if low < -span or high > span:
             ax.text(0.01, 0.02, f"y clipped to ±{span:g} m (diverging runs)", transform=ax.transAxes,
                     fontsize=9, color="0.3")
     ax.set_xlabel("t (s)")

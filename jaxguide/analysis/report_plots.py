@@ -10,6 +10,7 @@ rows, an empty table) are drawn, not raised.
 from __future__ import annotations
 
 import math
+import string
 from collections.abc import Sequence
 
 import matplotlib as mpl
@@ -98,18 +99,15 @@ def _norm(values, kind: str, vmin=None, vmax=None, center=None):
     return Normalize(lo, hi) if hi > lo else Normalize(lo - 0.5, hi + 0.5)
 
 
-class _CellText:
-    """A cell's value in an annotation format string: ``{col}`` prints :func:`fmt_value`, a format
-    spec formats the number (NaN as '—')."""
+class _CellText(string.Formatter):
+    """A cell's annotation from a format string over its columns: ``{col}`` prints
+    :func:`fmt_value`, a format spec formats the number (NaN as '—')."""
 
-    def __init__(self, v):
-        self.v = v
-
-    def __format__(self, spec):
+    def format_field(self, value, spec):
         try:
-            f = float(self.v)
+            f = float(value)
         except (TypeError, ValueError):
-            return format(str(self.v), spec)
+            return format(str(value), spec)
         return format(f, spec) if spec and not math.isnan(f) else fmt_value(f)
 
 
@@ -134,7 +132,7 @@ def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cma
     if text is not None and len(xs) * len(ys) <= 144:
         for i, j, rec in zip(rows, cols, cells.to_dict("records")):
             try:
-                label = text.format(**{str(k): _CellText(v) for k, v in rec.items()})
+                label = _CellText().format(text, **{str(k): v for k, v in rec.items()})
             except (KeyError, ValueError, IndexError):
                 label = fmt_value(rec[value])
             red, green, blue, _ = cm(norm(Z[i, j])) if Z[i, j] is not np.ma.masked else (1, 1, 1, 1)
@@ -171,9 +169,8 @@ def _heatmaps(fig, rows, slices, x: str, y: str, panels, norm, cmap: str, label:
 
 def _heatmap_figure(cells, x: str, w: float, h: float, nrow: int, ncol: int, title: bool,
                     panel_lines: int):
-    """A :func:`fixed_figure` for heatmap panels over ``x`` with a colorbar margin, room for
-    a figure title, ``panel_lines`` lines of title above each panel, and 45° tick labels
-    (over 6 x values)."""
+    """A :func:`fixed_figure` for heatmap panels over ``x``: a colorbar margin, room for a figure
+    title, ``panel_lines`` lines of title above each panel and 45° tick labels (over 6 x values)."""
     rotated = 0.5 if x in cells and cells[x].nunique() > 6 else 0.0
     return fixed_figure(w, h, nrow, ncol, right=1.35, top=0.2 + 0.25 * title + 0.22 * panel_lines,
                         bottom=0.6 + rotated, hgap=0.5 + 0.22 * panel_lines + rotated)
@@ -184,17 +181,12 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
                       title: str | None = None, cmap: str = "viridis", scale: str = "linear",
                       vmin=None, vmax=None, center=None, text: str | None = "{%s}",
                       slice_by: str | None = None, ax=None, path=None, figsize=None) -> Figure:
-    """A per-cell value over two grid axes (one panel per value of ``slice_by``).
+    """A per-cell value over two grid axes; a third, ``slice_by``, gives one panel per value.
 
-    Args:
-        cells: cell table with columns ``x``, ``y``, ``value`` (and ``slice_by``).
-        label: colorbar label, with units.
-        scale: ``"linear"`` or ``"log"`` (non-positive cells are grey).
-        center: a value to centre a diverging colormap on (e.g. 0 for margins).
-        text: per-cell annotation, a format string over the cell's columns (default: the
-            value); None for none.  ``{col}`` prints 3 significant digits.
-        slice_by: a third grid axis: one panel per value, shared colour scale.
-        ax: draw the first panel into this axes (of the caller's figure) instead.
+    ``label``: the colorbar's, with units; ``scale``: "linear" or "log" (non-positive cells grey);
+    ``center``: the centre of a diverging colour scale (e.g. 0 for margins); ``text``: each cell's
+    annotation, a format string over its columns (``{col}``: 3 significant digits; default: the
+    value; None: none); ``ax``: draw the first panel into this axes of the caller's figure.
     """
     slices = _slices(cells, slice_by)
     if ax is not None:
@@ -226,13 +218,10 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
                     title: str | None = None, logx: bool | None = None, logy: bool = False,
                     hline: float | None = None, hline_label: str | None = None,
                     refs: Sequence[tuple[str, str]] = (), ax=None, path=None) -> Figure:
-    """A per-cell value against one grid axis, with an optional interval band.
-
-    ``lo``/``hi`` name interval columns (error bars); ``by`` draws one line
-    per value of another column; ``refs`` are ``(column, label)`` reference
-    curves drawn dashed (e.g. a predicted bound).  ``logx`` defaults to log
-    when the axis spans more than a factor 20 and is positive.
-    """
+    """A per-cell value against one grid axis: ``lo``/``hi`` name interval columns (error bars),
+    ``by`` draws a line per value of another column, ``refs`` are ``(column, label)`` reference
+    curves drawn dashed (e.g. a predicted bound); ``logx`` defaults to a positive axis spanning
+    over a factor 20."""
     if ax is None:
         ax = fixed_figure(7.5, 4.6)[1][0, 0]
     if not len(cells) or value not in cells:
@@ -253,9 +242,8 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
             ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1,
                     label=lab)
     xs = _num(cells[x])
-    xs = xs[np.isfinite(xs)]
     if logx is None:
-        logx = bool(xs.size and xs.min() > 0 and xs.max() / xs.min() > 20)
+        logx = bool(np.isfinite(xs).any() and np.nanmin(xs) > 0 and np.nanmax(xs) / np.nanmin(xs) > 20)
     if logx:
         ax.set_xscale("log")
     if logy:
@@ -317,14 +305,10 @@ def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, la
 @_styled
 def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence: float = 0.95,
                         title: str | None = None, path=None) -> Figure:
-    """Violation probability per grid cell: observed rate and its exact upper bound.
-
-    Heatmaps (2 axes; panels per third-axis value for 3) of the observed
-    rate ``k/n`` (annotated ``k/n``) beside the Clopper–Pearson upper limit
-    (annotated with its value).  One axis: the rate with its two-sided
-    interval as error bars and the upper limit as a dashed line.  Needs cell
-    columns ``k, n, p_hat, ci_lo, ci_hi, upper``.
-    """
+    """Violation probability per grid cell: the observed rate k/n beside its exact
+    (Clopper–Pearson) one-sided upper bound as heatmaps (2 axes; a row per value of a third),
+    else against the one axis or per cell, with the two-sided interval as error bars.  Needs the
+    cell columns ``k, n, p_hat, ci_lo, ci_hi, upper``."""
     axes = list(axes)
     pct = f"{confidence:.0%}"
     if len(axes) <= 1:
