@@ -1,11 +1,7 @@
-"""Figures of per-cell results: grid heatmaps, line and bar plots, violation maps, Pareto.
-
-For the report (:mod:`jaxguide.analysis.report_render`) and the notebooks; the figures over
-engagements are in :mod:`jaxguide.analysis.distribution_plots`.  Like :mod:`jaxguide.analysis.plots`,
-each function builds a figure without pyplot, returns it and saves it when given ``path``.  Input: a
-cell table (:func:`jaxguide.analysis.cells.cell_table`); edge cases (a single grid axis or none, NaN
-rows, an empty table) are drawn, not raised.
-"""
+"""Figures of per-cell results for the report and the notebooks: grid heatmaps, line and bar plots,
+violation maps, Pareto, from a cell table (:func:`jaxguide.analysis.cells.cell_table`).  Like
+:mod:`jaxguide.analysis.plots`, each builds a figure without pyplot, returns it and saves it when
+given ``path``.  A single grid axis or none, NaN rows and an empty table are drawn, not raised."""
 
 from __future__ import annotations
 
@@ -25,7 +21,7 @@ from jaxguide.analysis.plots import _empty, _finish, _num, _styled, fixed_figure
 # -------------------------------------------------------------- labels and units
 
 #: symbol and unit of the quantities that appear as grid axes or metrics (keyed by the last dotted
-#: component of a column name), a line per kind: gains, safe set, limits, initial conditions, target
+#: component of a column name), in this order: gains, safe set, limits, initial conditions, target
 #: and disturbance, timing, metrics.
 QUANTITIES = {
     "K1": (r"$K_1$", r"m$^{-2}$ s$^{-1}$"), "K2": (r"$K_2$", r"m/s$^2$"), "K_v": (r"$K_v$", r"s$^{-1}$"),
@@ -90,7 +86,7 @@ def _norm(values, kind: str, vmin=None, vmax=None, center=None):
     fin = values[np.isfinite(values)]
     if kind == "log":
         fin = fin[fin > 0]
-    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else 1e-3 if kind == "log" else 0.0)
+    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else (1e-3 if kind == "log" else 0.0))
     hi = vmax if vmax is not None else (float(fin.max()) if fin.size else 1.0)
     if kind == "log":
         return LogNorm(lo, hi if hi > lo else lo * 10.0)
@@ -135,8 +131,9 @@ def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cma
                 label = _CellText().format(text, **{str(k): v for k, v in rec.items()})
             except (KeyError, ValueError, IndexError):
                 label = fmt_value(rec[value])
-            red, green, blue, _ = cm(norm(Z[i, j])) if Z[i, j] is not np.ma.masked else (1, 1, 1, 1)
-            dark = 0.299 * red + 0.587 * green + 0.114 * blue < 0.5     # luminance of the cell
+            grey = Z[i, j] is np.ma.masked                                # a light cell
+            red, green, blue, _ = (1.0, 1.0, 1.0, 1.0) if grey else cm(norm(Z[i, j]))
+            dark = 0.299 * red + 0.587 * green + 0.114 * blue < 0.5     # luminance
             ax.text(j, i, label, ha="center", va="center", fontsize=9 if len(xs) <= 6 else 7,
                     color="white" if dark else "black")
     return im
