@@ -59,10 +59,10 @@ def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = No
     lo, hi = _num(df["eps_min"]), _num(df["eps_max"])
     if normalized:
         lo, hi, a, b = lo / _num(df["a"]), hi / _num(df["b"]), 1.0, 1.0
-    unit = "" if normalized else " m"
+    per_a, per_b, unit = ("/a", "/b", "") if normalized else ("", "", " m")
     for ax, vals, name, mark, mark_name, colour in (
-            (ax1, lo, r"$\epsilon_{min}$" + "/a" * normalized, None if a is None else -a, "−a", "tab:red"),
-            (ax2, hi, r"$\epsilon_{max}$" + "/b" * normalized, b, "b", "k")):
+            (ax1, lo, r"$\epsilon_{min}$" + per_a, None if a is None else -a, "−a", "tab:red"),
+            (ax2, hi, r"$\epsilon_{max}$" + per_b, b, "b", "k")):
         x, F = ecdf(vals)
         if x.size:
             ax.step(np.concatenate([[x[0]], x]), np.concatenate([[0.0], F]), where="post",

@@ -236,8 +236,7 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
     srt = cells.sort_values(x)
     for (col, lab), colour in zip(refs, ("k", "tab:purple", "tab:brown")):
         if col in srt and srt[col].notna().any():
-            ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1,
-                    label=lab)
+            ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1, label=lab)
     xs = _num(cells[x])
     if logx is None:
         logx = bool(np.isfinite(xs).any() and np.nanmin(xs) > 0 and np.nanmax(xs) / np.nanmin(xs) > 20)
@@ -291,12 +290,11 @@ def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, la
     if len(axes) == 0:
         return plot_cell_bars(cells, value, label=label, lo=lo, hi=hi, title=title, path=path)
     if len(axes) == 1:
-        return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title,
-                               path=path, hline=hline, hline_label=hline_label,
-                               logy=heatmap_kw.get("scale") == "log", refs=refs)
-    return plot_cell_heatmap(cells, axes[0], axes[1], value, label=label, title=title,
-                             slice_by=axes[2] if len(axes) > 2 else None, path=path,
-                             **heatmap_kw)
+        return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title, path=path,
+                               hline=hline, hline_label=hline_label, logy=heatmap_kw.get("scale") == "log",
+                               refs=refs)
+    return plot_cell_heatmap(cells, axes[0], axes[1], value, label=label, title=title, path=path,
+                             slice_by=axes[2] if len(axes) > 2 else None, **heatmap_kw)
 
 
 @_styled
