@@ -18,11 +18,9 @@ from jaxguide.analysis.stats import ecdf
 
 
 def finite_rows(df: pd.DataFrame) -> tuple[pd.DataFrame, int]:
-    """Rows whose state stayed finite (``nonfinite`` False), and how many were dropped.
-
-    A non-finite engagement's metrics froze at its last finite sample (often
-    astronomically large just before the blow-up), so distributions leave it out.
-    """
+    """Rows whose state stayed finite (``nonfinite`` False), and how many were dropped: a
+    non-finite engagement's metrics froze at its last finite sample (often astronomically large
+    just before the blow-up), so distributions leave it out."""
     if "nonfinite" not in df or not len(df):
         return df, 0
     bad = df["nonfinite"].astype(bool).to_numpy()
@@ -43,11 +41,8 @@ def _constant(df: pd.DataFrame, col: str) -> float | None:
 @_styled
 def plot_eps_ecdf(df: pd.DataFrame, a: float | None = None, b: float | None = None,
                   title: str | None = None, path=None) -> Figure:
-    """Empirical CDFs of ``eps_min`` and ``eps_max`` with −a and b marked.
-
-    If the bounds differ between engagements (a swept bound) ε_min is shown
-    as ε_min/a and ε_max as ε_max/b, with the bounds at −1 and +1.
-    """
+    """Empirical CDFs of ``eps_min`` and ``eps_max`` with −a and b marked; if the bounds differ
+    between engagements (a swept bound), of ε_min/a and ε_max/b with the bounds at −1 and +1."""
     fig, ((ax1, ax2),) = fixed_figure(10.5, 4.4, 1, 2, top=0.75, wgap=0.6)   # same y: one label
     a = _constant(df, "a") if a is None else a
     b = _constant(df, "b") if b is None else b
@@ -118,11 +113,10 @@ def plot_ss_scatter(df: pd.DataFrame, bound_cols: Sequence[tuple[str, str]] = (
         title: str | None = None, floor: float | None = None, path=None) -> Figure:
     """Measured ``eps_ss`` against the predicted steady-state bound (log–log) with y = x.
 
-    Points above the diagonal break the bound.  Zero or negative values
-    (e.g. a bound of 0 when Δ = 0) cannot sit on a log axis: they are drawn
-    at ``floor`` (default: half the smallest positive value) with a hollow
-    marker and counted in the legend.  Non-finite engagements are left out;
-    an undefined (NaN) bound leaves the point out of that series.
+    Points above the diagonal break the bound.  Zero or negative values (e.g. a bound of 0 when
+    Δ = 0) cannot sit on a log axis: they are drawn at ``floor`` (default: half the smallest
+    positive value) with a hollow marker and counted in the legend.  Non-finite engagements are
+    left out; an undefined (NaN) bound leaves the point out of that series.
     """
     ax = fixed_figure(6.8, 6.0, left=0.95, top=0.65)[1][0, 0]
     df, dropped = finite_rows(df)

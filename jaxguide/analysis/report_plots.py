@@ -308,18 +308,18 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
     pct = f"{confidence:.0%}"
     if len(axes) <= 1:
         fig, ((ax,),) = fixed_figure(8.0, 4.8)
-        if len(axes) == 1 and len(cells):
+        if not len(cells):
+            _empty(ax, "no engagements")
+        elif axes:
             plot_cell_lines(cells, axes[0], "p_hat", label="violation probability", lo="ci_lo",
                             hi="ci_hi", refs=[("upper", f"one-sided {pct} upper bound")], ax=ax)
             ax.set_ylim(-0.02, min(1.02, max(0.05, 1.15 * float(np.nanmax(_num(cells["ci_hi"]))))))
-        elif len(cells):
+        else:
             plot_cell_bars(cells, "p_hat", label="violation probability", lo="ci_lo", hi="ci_hi",
                            bar_label=f"observed (two-sided {pct} CI)", ax=ax)
             ax.plot(np.arange(len(cells)), _num(cells["upper"]), "v", color="tab:red", ms=9,
                     label=f"one-sided {pct} upper bound")
             ax.legend(loc="best")
-        else:
-            _empty(ax, "no engagements")
         ax.set_title(title or "violation probability per cell")
         return _finish(fig, path)
     slice_by = axes[2] if len(axes) > 2 else None
