@@ -381,8 +381,7 @@ def _label_points(ax, xs, ys, labels) -> None:
     for xi, yi, labs in groups.values():
         lab = ", ".join(labs) if len(labs) <= 6 else f"{', '.join(labs[:5])}, … ({len(labs)})"
         for dx, dy in _LABEL_OFFSETS:
-            ann = ax.annotate(str(lab), (xi, yi), textcoords="offset points", xytext=(dx, dy),
-                              fontsize=9)
+            ann = ax.annotate(lab, (xi, yi), textcoords="offset points", xytext=(dx, dy), fontsize=9)
             box = ann.get_window_extent(ax.figure.canvas.get_renderer()).expanded(1.1, 1.2)
             if not any(box.overlaps(o) for o in placed) or (dx, dy) == _LABEL_OFFSETS[-1]:
                 placed.append(box)
