@@ -193,7 +193,7 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
         nrow = math.ceil(len(slices) / ncol)
         fig, grid = _heatmap_figure(cells, x, *(figsize or (5.6 * ncol + 1.2, 4.6 * nrow)),
                                     nrow, ncol, bool(title), int(slice_by is not None))
-        rows = grid.reshape(-1, 1)
+        rows = grid.reshape(-1, 1)          # one panel per slice
         for extra in grid.ravel()[len(slices):]:
             extra.set_visible(False)
     if not len(cells) or value not in cells:
