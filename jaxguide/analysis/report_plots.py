@@ -1,28 +1,12 @@
-"""Figures of per-cell results: grid heatmaps, line and bar plots, violation maps, Pareto.
-
-The figures over engagements (CDFs, histograms, scatter, overlays) are in
-:mod:`jaxguide.analysis.distribution_plots`.  Used by the report
-(:mod:`jaxguide.analysis.report_render`) and the notebooks.  Like
-:mod:`jaxguide.analysis.plots`, every function builds a :class:`matplotlib.figure.Figure`
-without pyplot (no global state; safe in threads and tests; shows inline in
-Jupyter), returns it, and saves a PNG when given ``path``.
-
-Inputs are plain tables:
-
-* an *engagement table* (one row per engagement, the columns of the sweep's
-  ``results.parquet``: metrics such as ``eps_min``, ``margin_min``,
-  ``eps_ss``, bounds ``a``, ``b`` …), or
-* a *cell table* (one row per grid cell: the grid-axis columns plus
-  per-cell statistics, :func:`jaxguide.analysis.cells.cell_table`).
-
-Edge cases are drawn, not raised: no violations, all violations, a single
-grid axis (line plot), no grid axis (one bar), NaN rows (skipped and
-counted in the title), an empty table (a figure saying so).
-"""
+"""Figures of per-cell results for the report and the notebooks: grid heatmaps, line and bar plots,
+violation maps, Pareto, from a cell table (:func:`jaxguide.analysis.cells.cell_table`).  Like
+:mod:`jaxguide.analysis.plots`, each builds a figure without pyplot, returns it and saves it when
+given ``path``.  A single grid axis or none, NaN rows and an empty table are drawn, not raised."""
 
 from __future__ import annotations
 
 import math
+import string
 from collections.abc import Sequence
 
 import matplotlib as mpl
@@ -36,68 +20,46 @@ from jaxguide.analysis.plots import _empty, _finish, _num, _styled, fixed_figure
 
 # -------------------------------------------------------------- labels and units
 
-#: symbol and unit of the quantities that appear as grid axes or metrics
-#: (keyed by the last dotted component of a column name).
+#: symbol and unit of the quantities that appear as grid axes or metrics (keyed by the last dotted
+#: component of a column name), in this order: gains, safe set, limits, initial conditions, target
+#: and disturbance, timing, metrics.
 QUANTITIES = {
-    "K1": (r"$K_1$", r"m$^{-2}$ s$^{-1}$"),
-    "K2": (r"$K_2$", r"m/s$^2$"),
-    "K_v": (r"$K_v$", r"s$^{-1}$"),
-    "w1": (r"$w_1$", ""),
-    "w2": (r"$w_2$", ""),
-    "phi": (r"$\phi$ (boundary layer)", "m/s"),
-    "a": (r"$a$", "m"),
-    "b": (r"$b$", "m"),
-    "r_d": (r"$r_d$", "m"),
-    "V_d": (r"$V_d$", "m/s"),
-    "a_lat_max": (r"$a_{lat,max}$", r"m/s$^2$"),
-    "a_r_max": (r"$a_{r,max}$", r"m/s$^2$"),
+    "K1": (r"$K_1$", r"m$^{-2}$ s$^{-1}$"), "K2": (r"$K_2$", r"m/s$^2$"), "K_v": (r"$K_v$", r"s$^{-1}$"),
+    "w1": (r"$w_1$", ""), "w2": (r"$w_2$", ""), "phi": (r"$\phi$ (boundary layer)", "m/s"),
+    "a": (r"$a$", "m"), "b": (r"$b$", "m"), "r_d": (r"$r_d$", "m"), "V_d": (r"$V_d$", "m/s"),
+    "a_lat_max": (r"$a_{lat,max}$", r"m/s$^2$"), "a_r_max": (r"$a_{r,max}$", r"m/s$^2$"),
     "D_min": (r"$D_{min}$", ""),
-    "r0": (r"$r_0$", "m"),
-    "theta0": (r"$\theta_0$", "rad"),
-    "psi0": (r"$\psi_0$", "rad"),
-    "V_P0": (r"$V_P(0)$", "m/s"),
-    "gamma_P0": (r"$\gamma_P(0)$", "rad"),
-    "chi_P0": (r"$\chi_P(0)$", "rad"),
+    "r0": (r"$r_0$", "m"), "theta0": (r"$\theta_0$", "rad"), "psi0": (r"$\psi_0$", "rad"),
+    "V_P0": (r"$V_P(0)$", "m/s"), "gamma_P0": (r"$\gamma_P(0)$", "rad"), "chi_P0": (r"$\chi_P(0)$", "rad"),
     "V_T0": (r"$V_T(0)$", "m/s"),
-    "body_amax": (r"target $a_{max}$", r"m/s$^2$"),
-    "rand_amp": (r"disturbance amplitude", r"m/s$^2$"),
-    "amp": (r"disturbance amplitude", r"m/s$^2$"),
-    "body_amax_scale": ("target maneuver scale", "×"),
-    "sin_amp_scale": ("target sinusoid scale", "×"),
-    "amp_scale": ("disturbance scale", "×"),
-    "rand_amp_scale": ("random disturbance scale", "×"),
-    "body_hold": ("maneuver hold time", "s"),
-    "rand_hold": ("disturbance hold time", "s"),
-    "omega": (r"disturbance $\omega$", "rad/s"),
-    "guidance_period_steps": ("guidance period", "steps"),
-    "guidance_dt": ("guidance period", "s"),
+    "body_amax": (r"target $a_{max}$", r"m/s$^2$"), "rand_amp": (r"disturbance amplitude", r"m/s$^2$"),
+    "amp": (r"disturbance amplitude", r"m/s$^2$"), "body_amax_scale": ("target maneuver scale", "×"),
+    "sin_amp_scale": ("target sinusoid scale", "×"), "amp_scale": ("disturbance scale", "×"),
+    "rand_amp_scale": ("random disturbance scale", "×"), "body_hold": ("maneuver hold time", "s"),
+    "rand_hold": ("disturbance hold time", "s"), "omega": (r"disturbance $\omega$", "rad/s"),
+    "guidance_period_steps": ("guidance period", "steps"), "guidance_dt": ("guidance period", "s"),
     "dt": (r"$\Delta t$", "s"),
-    "eps_min": (r"$\epsilon_{min}$", "m"),
-    "eps_max": (r"$\epsilon_{max}$", "m"),
-    "eps_ss": (r"$\epsilon_{ss}$", "m"),
-    "margin_min": ("worst margin", "m"),
-    "effort": (r"effort $\int J\,dt$", r"m$^2$/s$^3$"),
-    "t_conv": ("convergence time", "s"),
+    "eps_min": (r"$\epsilon_{min}$", "m"), "eps_max": (r"$\epsilon_{max}$", "m"),
+    "eps_ss": (r"$\epsilon_{ss}$", "m"), "margin_min": ("worst margin", "m"),
+    "effort": (r"effort $\int J\,dt$", r"m$^2$/s$^3$"), "t_conv": ("convergence time", "s"),
 }
 
 
-_COMPONENTS = {"_x": "x", "_y": "y", "_z": "z", "_r": "r", "_gamma": r"\gamma", "_chi": r"\chi"}
+#: suffixes of a per-channel column (``disturbance.amp_gamma``) and how its label names the channel
+_CHANNELS = {"_x": " [x]", "_y": " [y]", "_z": " [z]", "_r": " [r]", "_gamma": r", $\gamma$ channel",
+             "_chi": r", $\chi$ channel"}
 
 
 def axis_label(name: str) -> str:
     """'symbol (unit)' for a column name such as ``K1``, ``grid.K1``,
     ``grid.disturbance.amp_scale`` or ``disturbance.amp_gamma``; unknown names unchanged."""
     key = str(name).split(".")[-1]
-    if key in QUANTITIES:
-        sym, unit = QUANTITIES[key]
-        return f"{sym} ({unit})" if unit else sym
-    for suffix, comp in _COMPONENTS.items():
-        if key.endswith(suffix) and key[: -len(suffix)] in QUANTITIES:
-            sym, unit = QUANTITIES[key[: -len(suffix)]]
-            sym = f"{sym}, ${comp}$ channel" if comp.startswith("\\") or len(comp) > 1 else f"{sym} [{comp}]"
-            return f"{sym} ({unit})" if unit else sym
-    name = str(name)
-    return name[len("grid."):] if name.startswith("grid.") else name
+    for suffix, channel in (("", ""), *_CHANNELS.items()):
+        quantity = key[:len(key) - len(suffix)]
+        if key.endswith(suffix) and quantity in QUANTITIES:
+            sym, unit = QUANTITIES[quantity]
+            return f"{sym}{channel} ({unit})" if unit else sym + channel
+    return str(name).removeprefix("grid.")
 
 
 def fmt_value(v) -> str:
@@ -119,28 +81,35 @@ def _yerr(yv, lo, hi) -> np.ndarray:
 # -------------------------------------------------------------- grid views
 
 def _norm(values, kind: str, vmin=None, vmax=None, center=None):
+    """A colour scale from ``vmin`` to ``vmax``, by default over the finite values (the positive
+    ones for ``kind`` "log"), diverging from ``center`` if given."""
     fin = values[np.isfinite(values)]
-    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else 0.0)
+    if kind == "log":
+        fin = fin[fin > 0]
+    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else (1e-3 if kind == "log" else 0.0))
     hi = vmax if vmax is not None else (float(fin.max()) if fin.size else 1.0)
     if kind == "log":
-        pos = fin[fin > 0]
-        lo = vmin if vmin is not None else (float(pos.min()) if pos.size else 1e-3)
-        hi = vmax if vmax is not None else (float(pos.max()) if pos.size else 1.0)
-        if hi <= lo:
-            hi = lo * 10.0
-        return LogNorm(lo, hi)
+        return LogNorm(lo, hi if hi > lo else lo * 10.0)
     if center is not None:
-        lo, hi = min(lo, center - 1e-9), max(hi, center + 1e-9)
-        return TwoSlopeNorm(vcenter=center, vmin=lo, vmax=hi)
-    if hi <= lo:
-        lo, hi = lo - 0.5, hi + 0.5
-    return Normalize(lo, hi)
+        return TwoSlopeNorm(vcenter=center, vmin=min(lo, center - 1e-9), vmax=max(hi, center + 1e-9))
+    return Normalize(lo, hi) if hi > lo else Normalize(lo - 0.5, hi + 0.5)
 
 
-def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cmap,
-                  text: str | None):
-    """Draw one heatmap panel of ``value`` over ``x`` × ``y``, each cell annotated with
-    ``text`` (a format string over the row's columns); returns the image (for a colorbar)."""
+class _CellText(string.Formatter):
+    """A cell's annotation from a format string over its columns: ``{col}`` prints
+    :func:`fmt_value`, a format spec formats the number (NaN as '—')."""
+
+    def format_field(self, value, spec):
+        try:
+            f = float(value)
+        except (TypeError, ValueError):
+            return format(str(value), spec)
+        return format(f, spec) if spec and not math.isnan(f) else fmt_value(f)
+
+
+def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cmap, text: str | None):
+    """Draw one heatmap panel of ``value`` over ``x`` × ``y``, each cell annotated with ``text``
+    (a format string over the row's columns, else the value); returns the image (for a colorbar)."""
     cells = cells.dropna(subset=[x, y])
     xs, ys = np.sort(cells[x].unique()), np.sort(cells[y].unique())
     rows, cols = np.searchsorted(ys, cells[y]), np.searchsorted(xs, cells[x])
@@ -152,41 +121,42 @@ def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cma
     Z = np.where(np.isposinf(Z), hi_c + abs(hi_c) + 1.0, Z)
     Z = np.ma.masked_where(~(Z > 0) if isinstance(norm, LogNorm) else ~np.isfinite(Z), Z)
     im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cm, norm=norm, interpolation="nearest")
-    ax.set_xticks(range(len(xs)), [fmt_value(v) for v in xs],
-                  rotation=45 if len(xs) > 6 else 0)
+    ax.set_xticks(range(len(xs)), [fmt_value(v) for v in xs], rotation=45 if len(xs) > 6 else 0)
     ax.set_yticks(range(len(ys)), [fmt_value(v) for v in ys])
     ax.set_xlabel(axis_label(x))
     ax.set_ylabel(axis_label(y))
     if text is not None and len(xs) * len(ys) <= 144:
-        fs = 9 if len(xs) <= 6 else 7
         for i, j, rec in zip(rows, cols, cells.to_dict("records")):
-            dark = Z[i, j] is not np.ma.masked and _luminance(cm(norm(Z[i, j]))) < 0.5
-            ax.text(j, i, _cell_text(text, rec, value), ha="center", va="center", fontsize=fs,
+            try:
+                label = _CellText().format(text, **{str(k): v for k, v in rec.items()})
+            except (KeyError, ValueError, IndexError):
+                label = fmt_value(rec[value])
+            grey = Z[i, j] is np.ma.masked                                # a light cell
+            red, green, blue, _ = (1.0, 1.0, 1.0, 1.0) if grey else cm(norm(Z[i, j]))
+            dark = 0.299 * red + 0.587 * green + 0.114 * blue < 0.5     # luminance
+            ax.text(j, i, label, ha="center", va="center", fontsize=9 if len(xs) <= 6 else 7,
                     color="white" if dark else "black")
     return im
 
 
-def _cell_text(text: str, rec: dict, value: str) -> str:
-    """``text`` formatted over a cell's columns (:class:`_TextVal`); the value if it does not fit."""
-    try:
-        return text.format(**{str(k): _TextVal(v) for k, v in rec.items()})
-    except (KeyError, ValueError, IndexError):
-        return fmt_value(rec[value])
+def _slices(cells: pd.DataFrame, slice_by: str | None) -> list:
+    """(cells, title) of each panel: one per value of the grid axis ``slice_by``, or all cells."""
+    if slice_by is None:
+        return [(cells, None)]
+    return [(cells[cells[slice_by] == s], f"{axis_label(slice_by)} = {fmt_value(s)}")
+            for s in np.sort(cells[slice_by].dropna().unique())]
 
 
-def _heatmap_figure(cells, x: str, w: float, h: float, nrow: int, ncol: int, title: bool,
-                    panel_lines: int):
-    """A :func:`fixed_figure` for heatmap panels over ``x`` with a colorbar margin, room for
-    a figure title, ``panel_lines`` lines of title above each panel, and 45° tick labels
-    (over 6 x values)."""
-    rotated = 0.5 if x in cells and cells[x].nunique() > 6 else 0.0
-    return fixed_figure(w, h, nrow, ncol, right=1.35, top=0.2 + 0.25 * title + 0.22 * panel_lines,
-                        bottom=0.6 + rotated, hgap=0.5 + 0.22 * panel_lines + rotated)
-
-
-def _colorbar(fig, im, label: str, extend: str = "neither", ax=None) -> None:
-    """A colorbar in the right margin of a :func:`fixed_figure`, as tall as its axes; with
-    ``ax`` (a caller's axes) one that takes its room from them."""
+def _heatmaps(fig, rows, slices, x: str, y: str, panels, norm, cmap: str, label: str,
+              extend: str = "neither", ax=None) -> None:
+    """A row of heatmap panels per slice (:func:`_slices`), one per ``(value, text, title)`` of
+    ``panels``, and their colorbar: in the right margin of a :func:`fixed_figure`, as tall as its
+    axes, or, with ``ax`` (a caller's axes), taking its room from them."""
+    for row, (sub, where) in zip(rows, slices):
+        for panel, (value, text, title) in zip(row, panels):
+            im = _heatmap_axes(panel, sub, x, y, value, norm, cmap, text)
+            if title or where:
+                panel.set_title("\n".join(t for t in (title, where) if t), fontsize=11)
     cax = None
     if ax is None:
         sp, w = fig.subplotpars, fig.get_figwidth()
@@ -194,27 +164,13 @@ def _colorbar(fig, im, label: str, extend: str = "neither", ax=None) -> None:
     fig.colorbar(im, cax=cax, ax=ax, shrink=0.9, extend=extend).set_label(label)
 
 
-def _luminance(rgba) -> float:
-    r, g, b = rgba[:3]
-    return 0.299 * r + 0.587 * g + 0.114 * b
-
-
-class _TextVal:
-    """A value that formats with a format spec, or with :func:`fmt_value` for ``{x}``."""
-
-    def __init__(self, v):
-        self.v = v
-
-    def __format__(self, spec):
-        if not spec:
-            return fmt_value(self.v)
-        try:
-            f = float(self.v)
-        except (TypeError, ValueError):
-            return format(str(self.v), spec)
-        if math.isnan(f):
-            return "—"
-        return format(f, spec)
+def _heatmap_figure(cells, x: str, w: float, h: float, nrow: int, ncol: int, title: bool,
+                    panel_lines: int):
+    """A :func:`fixed_figure` for heatmap panels over ``x``: a colorbar margin, room for a figure
+    title, ``panel_lines`` lines of title above each panel and 45° tick labels (over 6 x values)."""
+    rotated = 0.5 if x in cells and cells[x].nunique() > 6 else 0.0
+    return fixed_figure(w, h, nrow, ncol, right=1.35, top=0.2 + 0.25 * title + 0.22 * panel_lines,
+                        bottom=0.6 + rotated, hgap=0.5 + 0.22 * panel_lines + rotated)
 
 
 @_styled
@@ -222,44 +178,32 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
                       title: str | None = None, cmap: str = "viridis", scale: str = "linear",
                       vmin=None, vmax=None, center=None, text: str | None = "{%s}",
                       slice_by: str | None = None, ax=None, path=None, figsize=None) -> Figure:
-    """A per-cell value over two grid axes (one panel per value of ``slice_by``).
+    """A per-cell value over two grid axes; a third, ``slice_by``, gives one panel per value.
 
-    Args:
-        cells: cell table with columns ``x``, ``y``, ``value`` (and ``slice_by``).
-        label: colorbar label, with units.
-        scale: ``"linear"`` or ``"log"`` (non-positive cells are grey).
-        center: a value to centre a diverging colormap on (e.g. 0 for margins).
-        text: per-cell annotation, a format string over the cell's columns (default: the
-            value); None for none.  ``{col}`` prints 3 significant digits.
-        slice_by: a third grid axis: one panel per value, shared colour scale.
-        ax: draw the first panel into this axes (of the caller's figure) instead.
+    ``label``: the colorbar's, with units; ``scale``: "linear" or "log" (non-positive cells grey);
+    ``center``: the centre of a diverging colour scale (e.g. 0 for margins); ``text``: each cell's
+    annotation, a format string over its columns (``{col}``: 3 significant digits; default: the
+    value; None: none); ``ax``: draw the first panel into this axes of the caller's figure.
     """
-    if text == "{%s}":
-        text = "{" + value + "}"
-    slices = [None] if slice_by is None else list(np.sort(cells[slice_by].dropna().unique()))
+    slices = _slices(cells, slice_by)
     if ax is not None:
-        fig, axes, slices = ax.figure, [ax], slices[:1]
+        fig, rows = ax.figure, [[ax]]
     else:
         ncol = min(len(slices), 3)
         nrow = math.ceil(len(slices) / ncol)
         fig, grid = _heatmap_figure(cells, x, *(figsize or (5.6 * ncol + 1.2, 4.6 * nrow)),
                                     nrow, ncol, bool(title), int(slice_by is not None))
-        axes = list(grid.ravel())
-        for extra in axes[len(slices):]:
+        rows = grid.reshape(-1, 1)          # one panel per slice
+        for extra in grid.ravel()[len(slices):]:
             extra.set_visible(False)
     if not len(cells) or value not in cells:
-        return _empty(axes[0], f"no data for {value}", path)
+        return _empty(rows[0][0], f"no data for {value}", path)
     vals = np.asarray(cells[value], dtype=float)
     norm = _norm(vals, scale, vmin, vmax, center)
-    for a_, s in zip(axes, slices):
-        im = _heatmap_axes(a_, cells if s is None else cells[cells[slice_by] == s],
-                           x, y, value, norm, cmap, text)
-        if s is not None:
-            a_.set_title(f"{axis_label(slice_by)} = {fmt_value(s)}", fontsize=11)
-    fin = vals[np.isfinite(vals)]
-    under = bool(np.any(np.isneginf(vals)) or (fin.size and fin.min() < norm.vmin))
-    over = bool(np.any(np.isposinf(vals)) or (fin.size and fin.max() > norm.vmax))
-    _colorbar(fig, im, label, ("neither", "min", "max", "both")[under + 2 * over], ax)
+    text = "{" + value + "}" if text == "{%s}" else text
+    under, over = bool(np.any(vals < norm.vmin)), bool(np.any(vals > norm.vmax))    # ±∞ included
+    _heatmaps(fig, rows, slices, x, y, [(value, text, None)], norm, cmap, label,
+              ("neither", "min", "max", "both")[under + 2 * over], ax)
     if title:
         fig.suptitle(title)
     return _finish(fig, path)
@@ -271,13 +215,10 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
                     title: str | None = None, logx: bool | None = None, logy: bool = False,
                     hline: float | None = None, hline_label: str | None = None,
                     refs: Sequence[tuple[str, str]] = (), ax=None, path=None) -> Figure:
-    """A per-cell value against one grid axis, with an optional interval band.
-
-    ``lo``/``hi`` name interval columns (error bars); ``by`` draws one line
-    per value of another column; ``refs`` are ``(column, label)`` reference
-    curves drawn dashed (e.g. a predicted bound).  ``logx`` defaults to log
-    when the axis spans more than a factor 20 and is positive.
-    """
+    """A per-cell value against one grid axis: ``lo``/``hi`` name interval columns (error bars),
+    ``by`` draws a line per value of another column, ``refs`` are ``(column, label)`` reference
+    curves drawn dashed (e.g. a predicted bound); ``logx`` defaults to a positive axis spanning
+    over a factor 20."""
     if ax is None:
         ax = fixed_figure(7.5, 4.6)[1][0, 0]
     if not len(cells) or value not in cells:
@@ -295,12 +236,10 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
     srt = cells.sort_values(x)
     for (col, lab), colour in zip(refs, ("k", "tab:purple", "tab:brown")):
         if col in srt and srt[col].notna().any():
-            ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1,
-                    label=lab)
+            ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1, label=lab)
     xs = _num(cells[x])
-    xs = xs[np.isfinite(xs)]
     if logx is None:
-        logx = bool(xs.size and xs.min() > 0 and xs.max() / xs.min() > 20)
+        logx = bool(np.isfinite(xs).any() and np.nanmin(xs) > 0 and np.nanmax(xs) / np.nanmin(xs) > 20)
     if logx:
         ax.set_xscale("log")
     if logy:
@@ -351,60 +290,48 @@ def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, la
     if len(axes) == 0:
         return plot_cell_bars(cells, value, label=label, lo=lo, hi=hi, title=title, path=path)
     if len(axes) == 1:
-        return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title,
-                               path=path, hline=hline, hline_label=hline_label,
-                               logy=heatmap_kw.get("scale") == "log", refs=refs)
-    return plot_cell_heatmap(cells, axes[0], axes[1], value, label=label, title=title,
-                             slice_by=axes[2] if len(axes) > 2 else None, path=path,
-                             **heatmap_kw)
+        return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title, path=path,
+                               hline=hline, hline_label=hline_label, logy=heatmap_kw.get("scale") == "log",
+                               refs=refs)
+    return plot_cell_heatmap(cells, axes[0], axes[1], value, label=label, title=title, path=path,
+                             slice_by=axes[2] if len(axes) > 2 else None, **heatmap_kw)
 
 
 @_styled
 def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence: float = 0.95,
                         title: str | None = None, path=None) -> Figure:
-    """Violation probability per grid cell: observed rate and its exact upper bound.
-
-    Heatmaps (2 axes; panels per third-axis value for 3) of the observed
-    rate ``k/n`` (annotated ``k/n``) beside the Clopper–Pearson upper limit
-    (annotated with its value).  One axis: the rate with its two-sided
-    interval as error bars and the upper limit as a dashed line.  Needs cell
-    columns ``k, n, p_hat, ci_lo, ci_hi, upper``.
-    """
+    """Violation probability per grid cell: the observed rate k/n beside its exact
+    (Clopper–Pearson) one-sided upper bound as heatmaps (2 axes; a row per value of a third),
+    else against the one axis or per cell, with the two-sided interval as error bars.  Needs the
+    cell columns ``k, n, p_hat, ci_lo, ci_hi, upper``."""
     axes = list(axes)
     pct = f"{confidence:.0%}"
     if len(axes) <= 1:
         fig, ((ax,),) = fixed_figure(8.0, 4.8)
-        if len(axes) == 1 and len(cells):
+        if not len(cells):
+            _empty(ax, "no engagements")
+        elif axes:
             plot_cell_lines(cells, axes[0], "p_hat", label="violation probability", lo="ci_lo",
                             hi="ci_hi", refs=[("upper", f"one-sided {pct} upper bound")], ax=ax)
             ax.set_ylim(-0.02, min(1.02, max(0.05, 1.15 * float(np.nanmax(_num(cells["ci_hi"]))))))
-        elif len(cells):
+        else:
             plot_cell_bars(cells, "p_hat", label="violation probability", lo="ci_lo", hi="ci_hi",
                            bar_label=f"observed (two-sided {pct} CI)", ax=ax)
             ax.plot(np.arange(len(cells)), _num(cells["upper"]), "v", color="tab:red", ms=9,
                     label=f"one-sided {pct} upper bound")
             ax.legend(loc="best")
-        else:
-            _empty(ax, "no engagements")
         ax.set_title(title or "violation probability per cell")
         return _finish(fig, path)
     slice_by = axes[2] if len(axes) > 2 else None
-    nslice = 1 if slice_by is None else cells[slice_by].nunique()
-    fig, grid = _heatmap_figure(cells, axes[0], 11.5, 4.6 * nslice, nslice, 2, True,
+    slices = _slices(cells, slice_by)
+    fig, grid = _heatmap_figure(cells, axes[0], 11.5, 4.6 * len(slices), len(slices), 2, True,
                                 1 + (slice_by is not None))
-    slices = [None] if slice_by is None else list(np.sort(cells[slice_by].unique()))
     fin = np.concatenate([_num(cells["p_hat"]), _num(cells["upper"])])
-    fin = fin[np.isfinite(fin)]
-    vmax = max(float(fin.max()) if fin.size else 0.0, 1e-3)
-    norm = Normalize(0.0, vmax)
-    for row, s in zip(grid, slices):
-        sub = cells if s is None else cells[cells[slice_by] == s]
-        im = _heatmap_axes(row[0], sub, axes[0], axes[1], "p_hat", norm, "Reds", "{k:.0f}/{n:.0f}")
-        _heatmap_axes(row[1], sub, axes[0], axes[1], "upper", norm, "Reds", "≤{upper:.2g}")
-        suffix = "" if s is None else f"\n{axis_label(slice_by)} = {fmt_value(s)}"
-        row[0].set_title("observed violation rate k/n" + suffix, fontsize=11)
-        row[1].set_title(f"exact one-sided {pct} upper bound" + suffix, fontsize=11)
-    _colorbar(fig, im, "violation probability")
+    norm = Normalize(0.0, max(float(fin[np.isfinite(fin)].max(initial=0.0)), 1e-3))
+    _heatmaps(fig, grid, slices, axes[0], axes[1], [
+        ("p_hat", "{k:.0f}/{n:.0f}", "observed violation rate k/n"),
+        ("upper", "≤{upper:.2g}", f"exact one-sided {pct} upper bound")], norm, "Reds",
+        "violation probability")
     fig.suptitle(title or "violation probability per grid cell")
     return _finish(fig, path)
 
@@ -454,8 +381,7 @@ def _label_points(ax, xs, ys, labels) -> None:
     for xi, yi, labs in groups.values():
         lab = ", ".join(labs) if len(labs) <= 6 else f"{', '.join(labs[:5])}, … ({len(labs)})"
         for dx, dy in _LABEL_OFFSETS:
-            ann = ax.annotate(str(lab), (xi, yi), textcoords="offset points", xytext=(dx, dy),
-                              fontsize=9)
+            ann = ax.annotate(lab, (xi, yi), textcoords="offset points", xytext=(dx, dy), fontsize=9)
             box = ann.get_window_extent(ax.figure.canvas.get_renderer()).expanded(1.1, 1.2)
             if not any(box.overlaps(o) for o in placed) or (dx, dy) == _LABEL_OFFSETS[-1]:
                 placed.append(box)
