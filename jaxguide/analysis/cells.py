@@ -1,14 +1,8 @@
-"""Per-cell statistics of a results table: the one per-cell aggregation.
-
-One row per grid cell (or per value combination of any columns, :func:`cell_table`): how
-many engagements failed, with the interval valid for the sampling design (:class:`Design`,
-:func:`jaxguide.analysis.intervals.failure_interval`; ``method`` names it), and the
-distribution of the metrics.  The report, :func:`jaxguide.api.grid_view` and the notebooks
-all aggregate with it.  **Failure** of an engagement: :func:`jaxguide.model.metrics.failed`,
-i.e. the range error left the safe set (``violated``) *or* the state became non-finite
-(``nonfinite``; safety unknown, counted as a failure — conservative), each counted apart.
-The recommendation: the failure-free cells of the Pareto set over :data:`OBJECTIVES`
-(:func:`ranked_recommendation`).
+"""Per-cell statistics of a results table: the one per-cell aggregation, used by the report,
+:func:`jaxguide.api.grid_view` and the notebooks.  **Failure** of an engagement
+(:func:`jaxguide.model.metrics.failed`): the range error left the safe set (``violated``) *or*
+the state became non-finite (``nonfinite``; safety unknown, counted as a failure —
+conservative), each counted apart; its interval is the one valid for the sampling :class:`Design`.
 """
 
 from __future__ import annotations
@@ -40,9 +34,8 @@ OBJECTIVE_LABELS = {
 
 @dataclasses.dataclass(frozen=True)
 class Design:
-    """How a run drew its samples: ``sampler`` (random / lhs / sobol, or a sensitivity
-    design) and ``replicates`` R, the independent randomizations of the design per cell
-    (study keys of the same names)."""
+    """How a run drew its samples: ``sampler`` (random / lhs / sobol, or a sensitivity design)
+    and ``replicates`` R, the independent randomizations of the design per cell."""
 
     sampler: str = "random"
     replicates: int = 1
@@ -61,10 +54,8 @@ class Design:
         return cls(sampler, R)
 
     def replicate_ids(self, sub: pd.DataFrame) -> np.ndarray | None:
-        """Replicate of each row: R consecutive blocks of the ``sample`` index (as the
-        study draws them, :func:`jaxguide.study.table.unit_samples`); None where the
-        design is i.i.d. or the rows do not say (no ``sample`` column, R does not
-        divide the samples)."""
+        """Replicate of each row: R consecutive blocks of the ``sample`` index (as the study
+        draws them); None where the design is i.i.d. or the rows do not say."""
         if self.sampler == "random" or self.sampler in DESIGNS or "sample" not in sub:
             return None
         s = sub["sample"].to_numpy(dtype=np.int64)
@@ -111,20 +102,19 @@ def _q(sub: pd.DataFrame, col: str, q: float) -> float:
     return float(np.quantile(v, q)) if v.size else math.nan
 
 
+def _mean(sub: pd.DataFrame, col: str) -> float:
+    return float(sub[col].astype(float).mean()) if col in sub else math.nan
+
+
 def _fraction_holds(sub: pd.DataFrame) -> dict:
-    """Fractions of the steady-state checks: the bounds among the engagements where they
-    were evaluated (:func:`ss_evaluated`) and are defined, the K2 condition among all;
-    ``ss_not_evaluated`` counts the finite engagements with an empty ε_ss window."""
-    clean = sub[ss_evaluated(sub)]
-    out = {"ss_not_evaluated": int((~nonfinite_mask(sub)).sum() - len(clean))}
-    for col, bcol, key in (("ss_bound_holds", "ss_bound_printed", "ss_printed_holds"),
-                           ("ss_bound_corrected_holds", "ss_bound_corrected", "ss_corrected_holds"),
-                           ("k2_condition_met", None, "k2_met")):
-        base = sub if bcol is None else clean
-        if bcol is not None and bcol in base:
-            base = base[pd.to_numeric(base[bcol], errors="coerce").notna()]
-        v = base[col].astype(float) if col in base else pd.Series(dtype=float)
-        out[key] = float(v.mean()) if v.notna().any() else math.nan
+    evaluated = sub[ss_evaluated(sub)]
+    out = {"ss_not_evaluated": int((~nonfinite_mask(sub)).sum() - len(evaluated))}
+    for col, bound, key in (("ss_bound_holds", "ss_bound_printed", "ss_printed_holds"),
+                            ("ss_bound_corrected_holds", "ss_bound_corrected", "ss_corrected_holds")):
+        defined = (evaluated[pd.to_numeric(evaluated[bound], errors="coerce").notna()]
+                   if bound in evaluated else evaluated)
+        out[key] = _mean(defined, col)
+    out["k2_met"] = _mean(sub, "k2_condition_met")
     return out
 
 
@@ -148,17 +138,22 @@ def interval(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
     interval is approximate or withheld; '' if exact), ``replicates``, ``rule_of_three``
     (3/n, i.i.d. and k = 0 only, else NaN)."""
     iv = failure_interval(failed(sub), design.sampler, design.replicate_ids(sub), confidence)
-    n, k = iv["n"], iv["k"]
-    return dict({c: iv[c] for c in ("n", "k", "method", "p_hat", "ci_lo", "ci_hi", "upper",
-                                    "certifiable")}, interval_note=iv["reason"],
-                replicates=iv["replicates"],
-                rule_of_three=stats.rule_of_three(n) if k == 0 and n and iv["certifiable"]
-                else math.nan)
+    none_failed = iv["k"] == 0 and iv["n"] and iv["certifiable"]
+    return dict({c: iv[c] for c in ("n", "k", "method", "p_hat", "ci_lo", "ci_hi", "upper", "certifiable")},
+                interval_note=iv["reason"], replicates=iv["replicates"],
+                rule_of_three=stats.rule_of_three(iv["n"]) if none_failed else math.nan)
 
 
 def aggregate(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
               design: Design = IID) -> dict:
-    """The statistics of one group of engagements (one row of :func:`cell_table`)."""
+    """The statistics of one group of engagements (one row of :func:`cell_table`): those of
+    :func:`interval`; ``n_violated, n_nonfinite`` (adding up to ``k``); ``margin_worst`` (−∞ if
+    an engagement is non-finite), ``margin_median``; ``eps_ss`` and ``effort`` medians and 95th
+    percentiles over the finite engagements; the bounds' medians; ``ss_printed_holds,
+    ss_corrected_holds`` (fractions among finite engagements where the bound is defined and ε_ss
+    was evaluated), ``ss_not_evaluated`` (finite engagements whose ε_ss window was empty: neither
+    holding nor failing), ``k2_met``; with a ``t_conv`` column (NaN: not re-simulated)
+    ``t_conv_n, t_conv_settled, t_conv_median, t_conv_p90`` (∞: never settled)."""
     nonf = nonfinite_mask(sub)
     clean = sub[~nonf]
     nv, nf = status_counts(sub)
@@ -177,27 +172,9 @@ def cell_table(df: pd.DataFrame, by: list[str] | None = None,
                confidence: float = stats.DEFAULT_CONFIDENCE,
                extra: Mapping[str, Callable[[pd.DataFrame], float]] | None = None,
                design: Design = IID) -> pd.DataFrame:
-    """Per-cell statistics (one row per value combination of ``by``; default the ``cell`` column).
-
-    Columns: the ``by`` columns (and ``cell``), ``n, k`` (failures,
-    :func:`jaxguide.model.metrics.failed`), ``method`` (the interval's, valid for
-    ``design``: :func:`interval`), ``p_hat, ci_lo, ci_hi`` (two-sided), ``upper``
-    (one-sided), ``certifiable``, ``interval_note``, ``replicates``,
-    ``rule_of_three`` (i.i.d., k = 0 only), ``n_violated, n_nonfinite``
-    (adding up to ``k``),
-    ``margin_worst`` (−∞ if the cell has a non-finite engagement),
-    ``margin_median``, ``eps_ss_median, eps_ss_p95``, ``effort_median,
-    effort_p95`` (over finite engagements), ``ss_bound_printed_med, ss_bound_corrected_med``,
-    ``ss_printed_holds, ss_corrected_holds`` (fractions among finite
-    engagements where the bound is defined and ε_ss was evaluated),
-    ``ss_not_evaluated`` (finite engagements whose ε_ss window was empty: NaN,
-    neither holding nor failing), ``k2_met`` (fraction), and
-    ``t_conv_n, t_conv_settled`` (fraction), ``t_conv_median, t_conv_p90``
-    (∞ counts as never settled) when ``t_conv`` is present (NaN rows: not
-    re-simulated).  Passing a subset of the grid axes as ``by`` gives the marginal
-    over the others.  ``extra`` maps further column names to reductions of a
-    cell's rows (e.g. a mean the caller needs).
-    """
+    """Per-cell statistics: one :func:`aggregate` row per value combination of ``by`` (default
+    the ``cell`` column; a subset of the grid axes gives the marginal over the others), and
+    ``extra``: further columns, each a reduction of a group's rows."""
     keys = list(by) if by else (["cell"] if "cell" in df else [])
 
     def stats_of(sub) -> dict:
@@ -243,25 +220,21 @@ def recommend(cells: pd.DataFrame, objectives: dict[str, str] | None = None) -> 
     return stats.pareto_mask(cells, obj)
 
 
-def rank_recommended(cells: pd.DataFrame, mask) -> pd.DataFrame:
-    """Pareto cells ordered: upper bound ↑, convergence time (p90) ↑, worst margin ↓, effort ↑."""
-    sub = cells[np.asarray(mask, bool)].copy()
-    order = {c: a for c, a in (("upper", True), ("t_conv_p90", True), ("margin_worst", False),
-                               ("effort_median", True)) if c in sub}
-    return (sub.sort_values(list(order), ascending=list(order.values()), na_position="last")
-            if order else sub)
+_RANKING = (("upper", True), ("t_conv_p90", True), ("margin_worst", False), ("effort_median", True))
 
 
 def ranked_recommendation(cells: pd.DataFrame, mask=None) -> tuple[pd.DataFrame, str]:
-    """The ranked Pareto cells with a ``recommended`` column, and the rule used.
+    """The Pareto cells (``mask``, default :func:`recommend`) ranked (upper bound ↑, convergence
+    time p90 ↑, worst margin ↓, effort ↑) with a ``recommended`` column, and the rule used.
 
-    Recommended: the Pareto cells without any observed failure (k = 0).  If
-    every cell failed somewhere, no cell is recommended (a cell that failed is
-    not a safe choice, however rarely); the rule says so and names the least
-    bad Pareto cell, which stays first in the ranking.
+    Recommended: the Pareto cells without any observed failure (k = 0).  If every cell failed
+    somewhere, none is recommended (a cell that failed is not a safe choice, however rarely);
+    the rule says so and names the least bad Pareto cell, which stays first in the ranking.
     """
-    mask = recommend(cells) if mask is None else mask
-    ranked = rank_recommended(cells, mask)
+    ranked = cells[np.asarray(recommend(cells) if mask is None else mask, bool)].copy()
+    order = {c: ascending for c, ascending in _RANKING if c in ranked}
+    if order:
+        ranked = ranked.sort_values(list(order), ascending=list(order.values()), na_position="last")
     safe = ranked["k"] == 0
     ranked["recommended"] = safe.to_numpy()
     if safe.any():

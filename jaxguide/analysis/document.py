@@ -1,15 +1,7 @@
-"""A tiny document model: a verdict box, headings, text, lists, code, tables and figures,
-written as self-contained HTML (rendered from the autoescaped Jinja2 template
-``templates/report.html.j2``: images embedded as base64 ``data:`` URIs, inline CSS, no
-scripts) and as Markdown (tables by :meth:`pandas.DataFrame.to_markdown`) with the
-figures beside it.  The figures are :class:`FigureFiles`: each drawn once, by name, as
-soon as the document asks for it (by a :class:`jaxguide.analysis.plots.FigureWriter`, so
-helper processes may draw while the caller computes on), and waited for by :meth:`Doc.write`.
-
-Each level-1 heading opens a section; the HTML lists the sections (and their level-2
-headings) in a table of contents, and a section opened with ``collapsed=True`` is a
-``<details>`` element.  Text may hold `code` and **bold** spans (rendered in both
-formats).  Table cells are formatted by :func:`format_cell` (or a per-column formatter).
+"""A tiny document model (a verdict box, sections of headings, text, lists, code, tables and
+figures) written as Markdown and as one self-contained HTML page, both from Jinja2 templates
+(``templates/``; the HTML autoescaped, its figures embedded, a table of contents, collapsible
+sections).  Text may hold `code` and **bold** spans (rendered in both formats).
 """
 
 from __future__ import annotations
@@ -55,10 +47,8 @@ class FigureFiles(FigureWriter):
 
 
 class Doc:
-    """A tiny document (verdict, headings, text, tables, code, figures) → HTML and Markdown.
-
-    Blocks are stored as the templates read them (``kind`` and its fields); text is raw and
-    the HTML template marks it up with the ``inline`` filter (:func:`inline_md`)."""
+    """A document → HTML and Markdown: the templates read its attributes, the blocks as stored
+    (``kind`` and its fields); text is raw, the HTML template marks it up (:func:`inline_md`)."""
 
     def __init__(self, title: str, figures: FigureFiles):
         self.title, self.figures = title, figures
@@ -73,6 +63,7 @@ class Doc:
         self.verdict, self.warnings, self.verdict_code = list(items), list(warnings), list(code)
 
     def h(self, level: int, text: str, collapsed: bool = False):
+        """A heading; level 1 opens a section (in HTML collapsed, ``<details>``, if asked)."""
         self.blocks.append(dict(kind="h", level=level, text=text, collapsed=collapsed))
 
     def p(self, text: str):
@@ -110,38 +101,32 @@ class Doc:
         html_path.write_text(self.to_html(), encoding="utf-8")
         return md_path, html_path
 
-    def _context(self) -> dict:
-        return dict(title=self.title, verdict=self.verdict, warnings=self.warnings,
-                    verdict_code=self.verdict_code, footer=self.footer)
-
     def to_markdown(self, fig_dir: Path) -> str:
         """The Markdown document; its figures linked in ``fig_dir`` (relative to it)."""
         files = {k: (fig_dir / v.name).as_posix() for k, v in self.figures.files.items()}
-        return _MD_ENV.get_template("report.md.j2").render(blocks=self.blocks, files=files,
-                                                           **self._context())
+        return _MD_ENV.get_template("report.md.j2").render(files=files, **vars(self))
 
     def to_html(self) -> str:
         """The HTML page: the verdict, a table of contents, a ``<section>`` (or collapsed
         ``<details>``) per level-1 heading; figures embedded as ``data:`` URIs."""
-        intro, sections, ids = [], [], set()
+        ids, sections = set(), [dict(blocks=[], subs=[])]     # first: the blocks before any section
         for b in self.blocks:
             if b["kind"] == "h":
                 b = dict(b, id=_anchor(b["text"], ids), tag=min(b["level"] + 1, 6))
-            if b["kind"] == "fig":
+            elif b["kind"] == "fig":
                 path = self.figures.embed[b["name"]]
                 b = dict(b, src=f"data:{_MIME[path.suffix[1:]]};base64,"
                                 f"{base64.b64encode(path.read_bytes()).decode('ascii')}")
             if b["kind"] == "h" and b["level"] == 1:
                 sections.append(dict(id=b["id"], title=b["text"], collapsed=b["collapsed"],
                                      blocks=[], subs=[]))
-            elif sections:
-                sections[-1]["blocks"].append(b)
-                if b["kind"] == "h" and b["level"] == 2:
-                    sections[-1]["subs"].append((b["id"], b["text"]))
-            else:
-                intro.append(b)
-        return _ENV.get_template("report.html.j2").render(intro=intro, sections=sections,
-                                                          **self._context())
+                continue
+            sections[-1]["blocks"].append(b)
+            if b["kind"] == "h" and b["level"] == 2:
+                sections[-1]["subs"].append((b["id"], b["text"]))
+        intro, *sections = sections
+        return _ENV.get_template("report.html.j2").render(
+            **dict(vars(self), intro=intro["blocks"], sections=sections))
 
 
 def format_cell(v, f=None) -> str:
@@ -164,7 +149,7 @@ def format_cell(v, f=None) -> str:
 
 
 def _anchor(text: str, taken: set) -> str:
-    """A unique HTML id from a heading."""
+    """A unique HTML id from a heading (``taken``: the ids so far; it gets the new one)."""
     base = "sec-" + (re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "x")
     aid, i = base, 2
     while aid in taken:

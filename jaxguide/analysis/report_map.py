@@ -1,9 +1,5 @@
-"""The report's "Safe-region map" section, when the run directory holds a map.
-
-``jaxguide report DIR`` on a directory written by ``jaxguide map`` adds this section
-(:func:`section`) and a ``map`` entry to ``summary.json`` (:func:`map_summary`): the
-settings, how the verdicts' error is controlled, the verdict counts, the figure
-(cells coloured by verdict, the estimated boundary p̂ = P) and the cells still undecided.
+"""The report's "Safe-region map" section (:func:`section`) and the ``map`` entry of
+``summary.json`` (:func:`map_summary`), when the run directory was written by ``jaxguide map``.
 """
 
 from __future__ import annotations
@@ -17,8 +13,7 @@ from jaxguide.analysis import safemap_plot
 from jaxguide.analysis.document import Doc
 from jaxguide.analysis.safemap_run import CELLS, FIGURE, is_map_dir, load_map
 
-#: at most this many undecided cells are listed
-MAX_LISTED = 30
+MAX_LISTED = 30     # undecided cells listed at most
 
 
 def map_summary(run_dir) -> dict | None:

@@ -1,13 +1,7 @@
-"""The report's "What drives failures" section, when the run directory holds a sensitivity study.
-
-``jaxguide report DIR`` on a run directory whose study samples a sensitivity
-design (``jaxguide sensitivity``; :mod:`jaxguide.study.designs`) adds this
-section (:func:`section`) and a ``sensitivity`` entry to ``summary.json``
-(:func:`sensitivity_summary`): per output, the inputs ranked by their total
-Sobol index (or Morris μ*), with the bootstrap half-widths and the bar charts
-of the failure indicator and the margin.  The indices are those of
-``DIR/indices.csv`` when the sensitivity command wrote it, else computed from
-the results (:func:`jaxguide.analysis.sensitivity.indices_table`).
+"""The report's "What drives failures" section (:func:`section`) and the ``sensitivity`` entry
+of ``summary.json`` (:func:`sensitivity_summary`), when the run samples a sensitivity design
+(``jaxguide sensitivity``): per output, the inputs ranked by total Sobol index (or Morris μ*),
+from ``DIR/indices.csv`` if the command wrote it, else computed from the results.
 """
 
 from __future__ import annotations
@@ -21,8 +15,17 @@ from jaxguide.analysis.document import Doc
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import RunDir, load_results
 
-#: the outputs the section shows a figure of
-FIGURE_OUTPUTS = ("failed", "margin_min")
+FIGURE_OUTPUTS = ("failed", "margin_min")      # the outputs the section shows a figure of
+_EXPLAIN = {
+    "sobol": "Sobol indices from a Saltelli design: S1 is the share of the output's variance "
+             "explained by the input alone, ST the share it takes part in, interactions "
+             "included (Saltelli 2010 and Jansen estimators); ± is the bootstrap half-width. "
+             "ST ≫ S1 means the input acts through interactions; ST ≈ 0, that fixing it "
+             "changes nothing.",
+    "morris": "Morris elementary effects: μ* is the mean absolute change of the output when the "
+              "input moves by Δ of its range (a screening measure), σ their spread (non-linearity "
+              "or interactions).",
+}
 
 
 def _indices(run_dir) -> pd.DataFrame:
@@ -59,18 +62,6 @@ def sensitivity_summary(run_dir) -> dict | None:
             "ranking": _ranking(table)}
 
 
-def _explain(method: str) -> str:
-    if method == "sobol":
-        return ("Sobol indices from a Saltelli design: S1 is the share of the output's variance "
-                "explained by the input alone, ST the share it takes part in, interactions "
-                "included (Saltelli 2010 and Jansen estimators); ± is the bootstrap half-width. "
-                "ST ≫ S1 means the input acts through interactions; ST ≈ 0, that fixing it "
-                "changes nothing.")
-    return ("Morris elementary effects: μ* is the mean absolute change of the output when the "
-            "input moves by Δ of its range (a screening measure), σ their spread (non-linearity "
-            "or interactions).")
-
-
 def _top_line(rank: dict, key: str) -> str:
     if not rank["inputs"]:
         return rank["note"] or "undefined"
@@ -85,8 +76,8 @@ def section(doc: Doc, run_dir) -> None:
     table = _indices(run_dir)
     key = _key(table)
     doc.h(1, "What drives failures")
-    doc.p(_explain(summary["method"]) + (" With a grid: the indices of the first cell; "
-                                         "indices.csv holds every cell." if "cell" in table else ""))
+    doc.p(_EXPLAIN[summary["method"]] + (" With a grid: the indices of the first cell; "
+                                          "indices.csv holds every cell." if "cell" in table else ""))
     doc.ul([f"**{out}**: {_top_line(r, key)}" for out, r in summary["ranking"].items()])
     first = table if "cell" not in table else table[table["cell"] == table["cell"].min()]
     for out in FIGURE_OUTPUTS:

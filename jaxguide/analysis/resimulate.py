@@ -1,13 +1,5 @@
-"""Re-simulating engagements of a finished run, and fresh samples of one of its cells.
-
-* :func:`simulate_rows`: rows of the results table re-simulated with their
-  trajectories, in fixed-shape batches (:func:`jaxguide.sim.batching.batches`)
-  with each engagement's own key (:func:`jaxguide.sim.draws.engagement_keys`),
-  so the metrics equal the sweep's;
-* :func:`convergence_time` (a trajectory's settling time) and
-  :func:`convergence_times` (of re-simulated rows);
-* :func:`holdout_runs`: the study pinned to grid cells (:func:`pin_study`)
-  and run in memory, as one plan, with new samples and a new seed.
+"""Re-simulating engagements of a finished run (with their trajectories; the metrics bit for bit
+the sweep's), their convergence times, and fresh samples of some of its cells (the hold-out).
 """
 
 from __future__ import annotations
@@ -41,10 +33,9 @@ RERUN_SAMPLE_DT = 0.02
 #: larger tile amortises the step's fixed cost per loop: benchmarks/results/interleaved_tile.md)
 HOLDOUT_CHUNK = 8192
 
-#: What re-simulating a stored run can raise, so that a report catches it and goes on:
-#: a study or results table the current code cannot use (InputError from the study
-#: parser, KeyError for a missing input column, ValueError for a malformed one) and
-#: XLA failing to compile or run (jax raises XlaRuntimeError, a RuntimeError).
+#: What re-simulating a stored run can raise, so that a report catches it and goes on: a study or
+#: results table the current code cannot use (InputError from the study parser, KeyError for a
+#: missing input column, ValueError for a malformed one), XLA failing (XlaRuntimeError, a RuntimeError).
 RESIMULATION_ERRORS = (InputError, KeyError, ValueError, RuntimeError)
 
 
@@ -54,13 +45,10 @@ def run_study_of(run: Run) -> Study:
     return load_study(src if src.is_file() else run.study)
 
 
-def run_config(run: Run, save_stride: int | None = None,
-               study: Study | None = None) -> SimConfig:
+def run_config(run: Run, study: Study | None = None) -> SimConfig:
     """The SimConfig the run used (random inputs on iff any engagement needs them)."""
-    st = study or run_study_of(run)
     ri = bool(run.meta["random_inputs"]) if "random_inputs" in run.meta else needs_random_inputs(run.df)
-    cfg = st.config(ri)
-    return dataclasses.replace(cfg, save_stride=save_stride) if save_stride else cfg
+    return (study or run_study_of(run)).config(ri)
 
 
 def run_seed(run: Run) -> int:
@@ -75,24 +63,16 @@ def run_seed(run: Run) -> int:
 
 def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_DT,
                   chunk: int = RERUN_CHUNK):
-    """Re-simulate engagements (rows of the results table) with their trajectories.
-
-    Rows run in fixed-shape batches of ``chunk`` (the last one padded), so
-    every call with the same ``sample_dt`` reuses one compiled function.  The
-    metrics come from the sweep's metrics-only program (bit for bit the stored
-    rows), the trajectories from the recording program (see
-    :func:`jaxguide.sim.trajectory.run_single`).
-
-    Returns:
-        ``(metrics, trajs)``: a DataFrame of the re-simulated metrics (index of
-        ``rows``) and a list of trajectory tables (:func:`jaxguide.sim.trajectory.to_frame`).
-    """
+    """Re-simulate engagements (rows of the results table, each with its own key): ``(metrics,
+    trajs)``, the metrics (index of ``rows``) from the sweep's metrics-only program (bit for bit
+    the stored rows) and the trajectory tables (:func:`jaxguide.sim.trajectory.to_frame`) from the
+    recording one.  Fixed-shape batches of ``chunk`` (the last one padded): one compile per
+    ``sample_dt``."""
     if not len(rows):
         return pd.DataFrame(columns=METRIC_NAMES), []
     st = run_study_of(run)
-    stride = max(1, int(round(sample_dt / st.dt)))
-    cfg = run_config(run, save_stride=stride, study=st)
-    metrics_cfg = dataclasses.replace(cfg, save_stride=None)
+    metrics_cfg = dataclasses.replace(run_config(run, study=st), save_stride=None)
+    cfg = dataclasses.replace(metrics_cfg, save_stride=max(1, int(round(sample_dt / st.dt))))
     mparts, trajs = [], []
     for lo, hi, idx in batches(len(rows), chunk):
         part, padded = rows.iloc[lo:hi], rows.iloc[idx]
@@ -100,8 +80,8 @@ def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_
         keys = engagement_keys(st.seed, padded["id"].to_numpy())
         m, _ = jax.block_until_ready(integrate.simulate_batch(keys, params, metrics_cfg))
         _, traj = jax.block_until_ready(integrate.simulate_batch(keys, params, cfg))
-        m = {k: np.asarray(v)[: len(part)] for k, v in m.items()}
-        mparts.append(pd.DataFrame({k: m[k] for k in METRIC_NAMES}, index=part.index))
+        mparts.append(pd.DataFrame({k: np.asarray(m[k])[: len(part)] for k in METRIC_NAMES},
+                                   index=part.index))
         traj = {k: np.asarray(v) for k, v in traj.items()}
         host = params_from_table(part, host=True)
         for i in range(len(part)):
@@ -164,21 +144,10 @@ def balanced_chunk(n: int, max_chunk: int) -> int:
 
 
 def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.DataFrame]:
-    """Fresh samples of several grid cells (the study pinned to each), run in memory as one plan.
-
-    ``cells``: one ``axis_values`` dict (:func:`pin_study`) per cell.  The
-    pinned tables are stacked into one plan per simulator configuration (one
-    for a study whose cells all draw random inputs or none; engagement ids
-    renumbered 0, 1, …, so each cell gets its own random inputs) and run in
-    balanced chunks no larger than the study's or :data:`HOLDOUT_CHUNK`
-    (:func:`balanced_chunk`), so little is padded; the results do not depend
-    on the chunk.
-
-    Returns:
-        One results table per cell, in the order of ``cells``.
-    """
-    if not cells:
-        return []
+    """Fresh samples of grid cells (``cells``: one ``axis_values`` dict of :func:`pin_study`
+    each): one results table per cell, in their order.  The pinned tables run stacked, one plan
+    per simulator configuration (ids renumbered, so each cell gets its own random inputs), in
+    :func:`balanced_chunk` chunks (the results do not depend on the chunk)."""
     plans = [expand(load_study(pin_study(run.study, vals, n, seed))) for vals in cells]
     by_config: dict = {}    # cells whose simulator settings differ (random inputs) run apart
     for i, p in enumerate(plans):

@@ -1,12 +1,6 @@
-"""The steady-state bound verdict of a run: where the printed and corrected bounds hold.
-
-The sweep records per engagement ``eps_ss`` (mean |ε| over the final
-window), the paper's printed bound and the corrected one
-(:mod:`jaxguide.model.theory`; docs/errata.md, "The steady-state claim") and
-whether each holds.  :func:`ss_verdict` counts them among the finite
-engagements where the bound is defined, and among those whose sliding-mode
-reaching phase (:func:`reaching_time_estimate`) ends before the window starts
-(:func:`window_start`).
+"""The steady-state bound verdict of a run: where the paper's printed bound on ε_ss and the
+corrected one (:mod:`jaxguide.model.theory`; docs/errata.md, "The steady-state claim") hold,
+also among the engagements whose sliding-mode reaching phase ends before the ε_ss window starts.
 """
 
 from __future__ import annotations
@@ -57,47 +51,43 @@ _BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed"),
 
 def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
     """Where the steady-state bounds hold: among finite engagements where the bound is defined,
-    and among those whose estimated reaching phase ends before the averaging window
-    (starting at ``window`` s) starts.
+    and among those whose estimated reaching phase ends before the averaging window (starting
+    at ``window`` s) starts.
 
-    Returns the ``ss_bound`` entry of the report's summary: ``table`` (one row per
-    bound), ``printed_fail_cells`` / ``corrected_fail_cells``, the fractions (None
-    when nothing was evaluated), ``not_evaluated`` (finite engagements whose ε_ss
-    window was empty, ``ss_fraction × n_steps < 1``: counted apart, neither
-    holding nor failing), and the counts of zero / undefined bounds.
+    Returns the ``ss_bound`` entry of the report's summary: ``table`` (one row per bound),
+    ``printed_fail_cells`` / ``corrected_fail_cells``, the fractions (None when nothing was
+    evaluated), ``not_evaluated`` (finite engagements whose ε_ss window was empty,
+    ``ss_fraction × n_steps < 1``: neither holding nor failing), the counts of zero / undefined
+    bounds.
     """
     finite, evaluated = ~nonfinite_mask(df), ss_evaluated(df)
     not_evaluated = int((finite & ~evaluated).sum())
-    settled = pd.Series(True, index=df.index)
     if window is not None:
         settled = pd.Series(reaching_time_estimate(df) < window, index=df.index)
     table, out = [], {}
     for col, bcol, label in _BOUNDS:
-        key = f"{label}_fail_cells"
         if col not in df:
-            out[key] = []
+            out[f"{label}_fail_cells"] = []
             continue
-        bound = pd.to_numeric(df[bcol], errors="coerce") if bcol in df else pd.Series(0.0, index=df.index)
-        applicable = evaluated & bound.notna()
+        applicable = (evaluated & pd.to_numeric(df[bcol], errors="coerce").notna() if bcol in df
+                      else evaluated)
         holds = df.loc[applicable, col].astype(bool)
         frac = float(holds.mean()) if len(holds) else None
         row = {"bound": label, "finite engagements": int(finite.sum()),
                "not evaluated": not_evaluated, "bound defined": int(applicable.sum()),
                "fraction holds": math.nan if frac is None else frac, "fails": int((~holds).sum())}
         if window is not None:
-            h2 = df.loc[applicable & settled, col].astype(bool)
-            row["reached before window"] = int(len(h2))
-            row["fraction holds there"] = float(h2.mean()) if len(h2) else math.nan
+            there = df.loc[applicable & settled, col].astype(bool)
+            row["reached before window"] = len(there)
+            row["fraction holds there"] = float(there.mean()) if len(there) else math.nan
             out[f"{label}_holds_fraction_reached"] = row["fraction holds there"]
         table.append(row)
         bad = df.loc[applicable][~holds]
-        out[key] = sorted(int(c) for c in bad["cell"].unique()) if "cell" in bad else []
+        out[f"{label}_fail_cells"] = sorted(int(c) for c in bad["cell"].unique()) if "cell" in bad else []
         out[f"{label}_holds_fraction"] = frac
-    out["table"] = table
-    out["not_evaluated"] = not_evaluated
+    out.update(table=table, not_evaluated=not_evaluated)
     if window is not None:
-        out["window_start_s"] = window
-        out["not_reached"] = int((finite & ~settled).sum())
+        out.update(window_start_s=window, not_reached=int((finite & ~settled).sum()))
     if "ss_bound_printed" in df:
         out["zero_bound"] = int((pd.to_numeric(df.loc[finite, "ss_bound_printed"],
                                                errors="coerce") == 0).sum())
