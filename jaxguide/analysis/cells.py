@@ -70,7 +70,7 @@ IID = Design()
 
 def axis_name(col: str) -> str:
     """A grid axis's name from its results column (``grid.K1`` → ``K1``)."""
-    return col[len("grid."):] if str(col).startswith("grid.") else str(col)
+    return str(col).removeprefix("grid.")
 
 
 def nonfinite_mask(df: pd.DataFrame) -> pd.Series:

@@ -99,8 +99,7 @@ def convergence_time(traj: pd.DataFrame, a: float, b: float,
     e = np.abs(traj["eps"].to_numpy(dtype=float))
     if not t.size:
         return math.nan
-    tol = tol_frac * min(a, b)
-    outside = ~(e <= tol)  # NaN counts as outside
+    outside = ~(e <= tol_frac * min(a, b))  # NaN counts as outside
     if outside[-1]:
         return math.inf
     idx = np.nonzero(outside)[0]
