@@ -6,8 +6,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
-
 from jaxguide.analysis import safemap as sm
 from jaxguide.analysis import safemap_plot
 from jaxguide.analysis.document import Doc
@@ -57,11 +55,9 @@ def section(doc: Doc, run_dir) -> None:
     doc.figure("safe_region_map", f"Cells coloured by verdict against P = {spec.target_p:g}; "
                "black: the estimated boundary p̂ = P.", safemap_plot.map_figure, spec, cells,
                info["engagements"])
-    by_depth = cells.groupby(["depth", "verdict"]).size().unstack(fill_value=0)
-    doc.table(by_depth.reset_index())
+    doc.table(cells.groupby(["depth", "verdict"]).size().unstack(fill_value=0).reset_index())
     und = cells[cells["verdict"] == "undecided"]
     if len(und):
         first = f"; first {MAX_LISTED}" if len(und) > MAX_LISTED else ""
         doc.p(f"Undecided cells ({len(und)}{first}):")
-        doc.table(pd.DataFrame(und[[a1.name, a2.name, "depth", "n", "k", "p_hat", "ci_lo",
-                                    "ci_hi"]].head(MAX_LISTED)))
+        doc.table(und[[a1.name, a2.name, "depth", "n", "k", "p_hat", "ci_lo", "ci_hi"]].head(MAX_LISTED))
