@@ -16,15 +16,15 @@ from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import RunDir, load_results
 
 FIGURE_OUTPUTS = ("failed", "margin_min")      # the outputs the section shows a figure of
-_EXPLAIN = {
-    "sobol": "Sobol indices from a Saltelli design: S1 is the share of the output's variance "
-             "explained by the input alone, ST the share it takes part in, interactions "
-             "included (Saltelli 2010 and Jansen estimators); ± is the bootstrap half-width. "
-             "ST ≫ S1 means the input acts through interactions; ST ≈ 0, that fixing it "
-             "changes nothing.",
-    "morris": "Morris elementary effects: μ* is the mean absolute change of the output when the "
-              "input moves by Δ of its range (a screening measure), σ their spread (non-linearity "
-              "or interactions).",
+_EXPLAIN = {     # by the ranking's key
+    "ST": "Sobol indices from a Saltelli design: S1 is the share of the output's variance "
+          "explained by the input alone, ST the share it takes part in, interactions "
+          "included (Saltelli 2010 and Jansen estimators); ± is the bootstrap half-width. "
+          "ST ≫ S1 means the input acts through interactions; ST ≈ 0, that fixing it "
+          "changes nothing.",
+    "mu_star": "Morris elementary effects: μ* is the mean absolute change of the output when the "
+               "input moves by Δ of its range (a screening measure), σ their spread (non-linearity "
+               "or interactions).",
 }
 
 
@@ -70,15 +70,14 @@ def _top_line(rank: dict, key: str) -> str:
 
 def section(doc: Doc, run_dir) -> None:
     """Add "What drives failures" to ``doc`` if ``run_dir`` holds a sensitivity study."""
-    summary = sensitivity_summary(run_dir)
-    if summary is None:
+    if not sens.is_sensitivity_run(run_dir):
         return
     table = _indices(run_dir)
     key = _key(table)
     doc.h(1, "What drives failures")
-    doc.p(_EXPLAIN[summary["method"]] + (" With a grid: the indices of the first cell; "
-                                          "indices.csv holds every cell." if "cell" in table else ""))
-    doc.ul([f"**{out}**: {_top_line(r, key)}" for out, r in summary["ranking"].items()])
+    doc.p(_EXPLAIN[key] + (" With a grid: the indices of the first cell; "
+                           "indices.csv holds every cell." if "cell" in table else ""))
+    doc.ul([f"**{out}**: {_top_line(r, key)}" for out, r in _ranking(table).items()])
     first = table if "cell" not in table else table[table["cell"] == table["cell"].min()]
     for out in FIGURE_OUTPUTS:
         sub = first[first["output"] == out]
