@@ -23,6 +23,9 @@ from jaxguide.study.designs import DESIGNS
 
 FAILURE_NOTE = ("failure = violated (ε left (−a, b)) or non-finite (state became NaN/Inf; "
                 "counted as a failure)")
+#: The steady-state bounds: (column saying whether it holds, column of its value, label).
+SS_BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed"),
+             ("ss_bound_corrected_holds", "ss_bound_corrected", "corrected"))
 OBJECTIVES = {"upper": "min", "margin_worst": "max", "effort_median": "min", "t_conv_p90": "min"}
 OBJECTIVE_LABELS = {
     "upper": "violation probability, one-sided 95 % upper bound (↓)",
@@ -109,11 +112,10 @@ def _mean(sub: pd.DataFrame, col: str) -> float:
 def _fraction_holds(sub: pd.DataFrame) -> dict:
     evaluated = sub[ss_evaluated(sub)]
     out = {"ss_not_evaluated": int((~nonfinite_mask(sub)).sum() - len(evaluated))}
-    for col, bound, key in (("ss_bound_holds", "ss_bound_printed", "ss_printed_holds"),
-                            ("ss_bound_corrected_holds", "ss_bound_corrected", "ss_corrected_holds")):
+    for col, bound, label in SS_BOUNDS:
         defined = (evaluated[pd.to_numeric(evaluated[bound], errors="coerce").notna()]
                    if bound in evaluated else evaluated)
-        out[key] = _mean(defined, col)
+        out[f"ss_{label}_holds"] = _mean(defined, col)
     out["k2_met"] = _mean(sub, "k2_condition_met")
     return out
 

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from jaxguide.analysis.cells import nonfinite_mask, ss_evaluated
+from jaxguide.analysis.cells import SS_BOUNDS, nonfinite_mask, ss_evaluated
 from jaxguide.study.rundir import Run
 
 
@@ -45,10 +45,6 @@ def reaching_time_estimate(df: pd.DataFrame) -> np.ndarray:
         return np.where(rate > 0, alpha0 / np.where(rate > 0, rate, 1.0), np.inf)
 
 
-_BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed"),
-           ("ss_bound_corrected_holds", "ss_bound_corrected", "corrected"))
-
-
 def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
     """Where the steady-state bounds hold: among finite engagements where the bound is defined,
     and among those whose estimated reaching phase ends before the averaging window (starting
@@ -65,7 +61,7 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
     if window is not None:
         settled = pd.Series(reaching_time_estimate(df) < window, index=df.index)
     table, out = [], {}
-    for col, bcol, label in _BOUNDS:
+    for col, bcol, label in SS_BOUNDS:
         if col not in df:
             out[f"{label}_fail_cells"] = []
             continue
