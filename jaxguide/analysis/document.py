@@ -160,15 +160,14 @@ def _anchor(text: str, taken: set) -> str:
 
 def inline_md(text) -> Markup:
     """Escape HTML and render `code` and **bold** spans (safe markup for the template)."""
-    out = []
+    out = Markup("")
     for i, chunk in enumerate(str(text).split("`")):
         if i % 2:   # inside a `code` span
-            out.append(Markup("<code>%s</code>") % chunk)
+            out += Markup("<code>%s</code>") % chunk
         else:
-            bold = chunk.split("**")
-            out.append(Markup("").join(Markup("<b>%s</b>") % c if j % 2 else escape(c)
-                                       for j, c in enumerate(bold)))
-    return Markup("").join(out)
+            for j, part in enumerate(chunk.split("**")):
+                out += Markup("<b>%s</b>") % part if j % 2 else escape(part)
+    return out
 
 
 _ENV.filters["inline"] = inline_md      # the HTML template marks up text with it
