@@ -438,6 +438,26 @@ CASES = {
 }
 
 
+@pytest.mark.parametrize("n_axes", [0, 1])
+def test_violation_plot_legend_states_the_runs_confidence(n_axes):
+    """The interval's level in the legend is the run's (--confidence), not a fixed 95 %."""
+    df = _fake({"K1": [1.0, 2.0, 4.0]} if n_axes else {})
+    axes = ["grid.K1"][:n_axes]
+    cells = C.attach_axes(C.cell_table(df, confidence=0.9), df, axes)
+    fig = report_plots.plot_violation_grid(cells, axes, confidence=0.9)
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert legend and all("95" not in t for t in legend), legend
+    assert any("two-sided 90% CI" in t for t in legend) and any("one-sided 90%" in t for t in legend)
+
+
+def test_recommendation_names_the_upper_bound_at_the_runs_confidence():
+    from jaxguide.analysis.report_render import objective_labels
+
+    assert set(objective_labels(0.9)) == set(C.OBJECTIVES)
+    for c, text in ((0.9, "one-sided 90 %"), (0.95, "one-sided 95 %"), (0.999, "one-sided 99.9 %")):
+        assert text in objective_labels(c)["upper"]
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_figure_functions_edge_cases(case):
     spec = CASES[case]
@@ -466,6 +486,12 @@ def test_figure_functions_edge_cases(case):
 
 def test_figure_functions_on_empty_and_degenerate_tables():
     empty = _fake({"K1": [1.0]}).iloc[:0]
+    # an empty cell table with three grid axes: one panel saying so, not a division by zero
+    three = _fake({"K1": [1.0], "K2": [2.0], "phi": [0.0]})
+    axes = ["grid.K1", "grid.K2", "grid.phi"]
+    _png(report_plots.plot_violation_grid(C.attach_axes(C.cell_table(three), three, axes).iloc[:0], axes))
+    _png(report_plots.plot_cell_heatmap(pd.DataFrame(columns=["x", "y", "z", "v"]), "x", "y", "v",
+                                        label="v", slice_by="z"))
     _png(distribution_plots.plot_eps_ecdf(empty))
     _png(distribution_plots.plot_margin_hist(empty))
     _png(distribution_plots.plot_ss_scatter(empty))

@@ -164,6 +164,33 @@ def test_cli_sensitivity_end_to_end(tmp_path):
     assert "What drives failures" in (out / "report" / "report.html").read_text()
 
 
+def test_report_computes_missing_indices_once(tmp_path, monkeypatch):
+    """Without indices.csv (a sensitivity design swept by 'jaxguide sweep') the report computes the
+    indices from the results once, for both the section and summary.json, as the command would."""
+    from jaxguide.analysis.report import build_report
+    from jaxguide.cli import main
+    from jaxguide.study.toml_io import dumps_toml
+
+    study = tmp_path / "s.toml"
+    study.write_text(dumps_toml(_TINY))
+    out = tmp_path / "run"
+    assert main(["sensitivity", str(study), "--out", str(out), "--samples", "8",
+                 "--bootstrap", "50"]) == 0
+    written = pd.read_csv(out / "indices.csv", keep_default_na=False, na_values=["NaN"])
+    (out / "indices.csv").unlink()
+    calls = []
+    compute = sens.indices_table
+    monkeypatch.setattr(sens, "indices_table", lambda *a, **k: calls.append(1) or compute(*a, **k))
+    res = build_report(out, worst=0, rerun=False, sensitivities=False, progress=None,
+                       figure_helpers=0)
+    assert len(calls) == 1
+    ranking = res["sensitivity"]["ranking"]
+    for output, sub in written.groupby("output"):
+        top = sub.dropna(subset=["ST"]).sort_values("ST", ascending=False)["input"].tolist()
+        assert ranking[output]["inputs"] == top
+    assert "What drives failures" in (out / "report" / "report.html").read_text()
+
+
 def test_cli_sensitivity_morris(tmp_path):
     from jaxguide.cli import main
     from jaxguide.study.toml_io import dumps_toml

@@ -27,12 +27,6 @@ FAILURE_NOTE = ("failure = violated (ε left (−a, b)) or non-finite (state bec
 SS_BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed"),
              ("ss_bound_corrected_holds", "ss_bound_corrected", "corrected"))
 OBJECTIVES = {"upper": "min", "margin_worst": "max", "effort_median": "min", "t_conv_p90": "min"}
-OBJECTIVE_LABELS = {
-    "upper": "violation probability, one-sided 95 % upper bound (↓)",
-    "margin_worst": "worst margin min(b − ε, ε + a) over the cell (m, ↑)",
-    "effort_median": "median effort ∫J dt (↓)",
-    "t_conv_p90": "90th-percentile convergence time (s; ∞ if > 10 % never settle; ↓)",
-}
 
 
 @dataclasses.dataclass(frozen=True)

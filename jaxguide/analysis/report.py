@@ -52,7 +52,8 @@ def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: 
         result = summary.as_dict()
         # sections of run directories written by 'jaxguide map' and 'jaxguide sensitivity'
         for key, extra in (("map", report_map.map_summary(run.dir)),
-                           ("sensitivity", report_sensitivity.sensitivity_summary(run.dir))):
+                           ("sensitivity", report_sensitivity.sensitivity_summary(
+                               summary.sensitivity_indices, run.dir))):
             if extra is not None:
                 result[key] = extra
     result["report_wall_s"] = round(time.perf_counter() - t_start, 3)

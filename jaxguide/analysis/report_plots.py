@@ -140,11 +140,12 @@ def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cma
 
 
 def _slices(cells: pd.DataFrame, slice_by: str | None) -> list:
-    """(cells, title) of each panel: one per value of the grid axis ``slice_by``, or all cells."""
-    if slice_by is None:
+    """(cells, title) of each panel: one per value of the grid axis ``slice_by``, or all cells
+    (also when there is no value: an empty table still gets its one panel)."""
+    values = [] if slice_by is None else np.sort(cells[slice_by].dropna().unique())
+    if not len(values):
         return [(cells, None)]
-    return [(cells[cells[slice_by] == s], f"{axis_label(slice_by)} = {fmt_value(s)}")
-            for s in np.sort(cells[slice_by].dropna().unique())]
+    return [(cells[cells[slice_by] == s], f"{axis_label(slice_by)} = {fmt_value(s)}") for s in values]
 
 
 def _heatmaps(fig, rows, slices, x: str, y: str, panels, norm, cmap: str, label: str,
@@ -211,29 +212,26 @@ def plot_cell_heatmap(cells: pd.DataFrame, x: str, y: str, value: str, *, label:
 
 @_styled
 def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
-                    lo: str | None = None, hi: str | None = None, by: str | None = None,
+                    lo: str | None = None, hi: str | None = None,
                     title: str | None = None, logx: bool | None = None, logy: bool = False,
                     hline: float | None = None, hline_label: str | None = None,
-                    refs: Sequence[tuple[str, str]] = (), ax=None, path=None) -> Figure:
+                    refs: Sequence[tuple[str, str]] = (), ax=None, path=None,
+                    line_label: str | None = None) -> Figure:
     """A per-cell value against one grid axis: ``lo``/``hi`` name interval columns (error bars),
-    ``by`` draws a line per value of another column, ``refs`` are ``(column, label)`` reference
-    curves drawn dashed (e.g. a predicted bound); ``logx`` defaults to a positive axis spanning
-    over a factor 20."""
+    ``refs`` are ``(column, label)`` reference curves drawn dashed (e.g. a predicted bound);
+    ``logx`` defaults to a positive axis spanning over a factor 20.  ``label`` names the y axis,
+    ``line_label`` the line in the legend (default ``label``; say the interval's level there)."""
     if ax is None:
         ax = fixed_figure(7.5, 4.6)[1][0, 0]
     if not len(cells) or value not in cells:
         return _empty(ax, f"no data for {value}", path)
-    groups = [(None, cells)] if by is None else list(cells.groupby(by, sort=True))
-    for key, sub in groups:
-        sub = sub.sort_values(x)
-        xv, yv = _num(sub[x]), _num(sub[value])
-        lab = label if key is None else f"{axis_label(by)} = {fmt_value(key)}"
-        if lo is not None and hi is not None:
-            ax.errorbar(xv, yv, yerr=_yerr(yv, sub[lo], sub[hi]), marker="o", capsize=3, lw=1.4,
-                        label=lab + " (95 % CI)" if key is None else lab)
-        else:
-            ax.plot(xv, yv, marker="o", lw=1.4, label=lab)
     srt = cells.sort_values(x)
+    xv, yv = _num(srt[x]), _num(srt[value])
+    if lo is not None and hi is not None:
+        ax.errorbar(xv, yv, yerr=_yerr(yv, srt[lo], srt[hi]), marker="o", capsize=3, lw=1.4,
+                    label=line_label or label)
+    else:
+        ax.plot(xv, yv, marker="o", lw=1.4, label=line_label or label)
     for (col, lab), colour in zip(refs, ("k", "tab:purple", "tab:brown")):
         if col in srt and srt[col].notna().any():
             ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1, label=lab)
@@ -306,13 +304,14 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
     cell columns ``k, n, p_hat, ci_lo, ci_hi, upper``."""
     axes = list(axes)
     pct = f"{confidence:.0%}"
-    if len(axes) <= 1:
+    if len(axes) <= 1 or not len(cells):
         fig, ((ax,),) = fixed_figure(8.0, 4.8)
         if not len(cells):
             _empty(ax, "no engagements")
         elif axes:
             plot_cell_lines(cells, axes[0], "p_hat", label="violation probability", lo="ci_lo",
-                            hi="ci_hi", refs=[("upper", f"one-sided {pct} upper bound")], ax=ax)
+                            hi="ci_hi", refs=[("upper", f"one-sided {pct} upper bound")], ax=ax,
+                            line_label=f"observed (two-sided {pct} CI)")
             ax.set_ylim(-0.02, min(1.02, max(0.05, 1.15 * float(np.nanmax(_num(cells["ci_hi"]))))))
         else:
             plot_cell_bars(cells, "p_hat", label="violation probability", lo="ci_lo", hi="ci_hi",

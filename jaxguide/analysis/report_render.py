@@ -15,7 +15,7 @@ from jaxguide.analysis import distribution_plots as dp
 from jaxguide.analysis import plots
 from jaxguide.analysis import report_plots as rp
 from jaxguide.analysis import report_map, report_sensitivity
-from jaxguide.analysis.cells import FAILURE_NOTE, OBJECTIVE_LABELS, axis_name
+from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import (Failed, ReportSummary, provenance_rows, study_text,
                                               with_axes)
@@ -394,10 +394,19 @@ def _worst_section(doc: Doc, s: ReportSummary) -> None:
 
 # ====================================================================== recommendation, hold-out
 
+def objective_labels(confidence: float) -> dict:
+    """The recommendation's objectives (:data:`jaxguide.analysis.cells.OBJECTIVES`) as the report
+    names them, the upper bound at the run's confidence."""
+    return {"upper": f"violation probability, one-sided {100 * confidence:g} % upper bound (↓)",
+            "margin_worst": "worst margin min(b − ε, ε + a) over the cell (m, ↑)",
+            "effort_median": "median effort ∫J dt (↓)",
+            "t_conv_p90": "90th-percentile convergence time (s; ∞ if > 10 % never settle; ↓)"}
+
+
 def _recommend_section(doc: Doc, s: ReportSummary) -> None:
-    rec, cells = s.recommendation, s.cells
+    rec, cells, labels = s.recommendation, s.cells, objective_labels(s.options.confidence)
     doc.h(1, "Gain recommendation")
-    doc.p("Pareto set of grid cells over: " + "; ".join(OBJECTIVE_LABELS[c] for c in rec.used)
+    doc.p("Pareto set of grid cells over: " + "; ".join(labels[c] for c in rec.used)
           + f". Convergence time: {s.conv_note}.")
     doc.p("**Chosen on the same samples that rate it**: the intervals of these cells are "
           "optimistic (selection bias). Use `--holdout N` for an independent check.")
@@ -409,7 +418,7 @@ def _recommend_section(doc: Doc, s: ReportSummary) -> None:
         doc.figure("pareto", "Grid cells in the (upper bound, worst margin) plane; red: the "
                    "Pareto set over all objectives (so a red point may look dominated in this "
                    "projection).", rp.plot_pareto, cells, "upper", "margin_worst", mask=rec.mask,
-                   x_label=OBJECTIVE_LABELS["upper"], y_label=OBJECTIVE_LABELS["margin_worst"])
+                   x_label=labels["upper"], y_label=labels["margin_worst"])
 
 
 def _holdout_section(doc: Doc, s: ReportSummary) -> None:
@@ -437,7 +446,7 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     _cells_section(doc, s)
     _grid_section(doc, s)
     report_map.section(doc, s.run.dir)     # only when the run directory holds a map
-    report_sensitivity.section(doc, s.run.dir)   # only for a sensitivity study
+    report_sensitivity.section(doc, s.sensitivity_indices)   # only for a sensitivity study
     _recommend_section(doc, s)
     if s.holdout is not None:
         _holdout_section(doc, s)

@@ -1,7 +1,7 @@
 """The report's "What drives failures" section (:func:`section`) and the ``sensitivity`` entry
 of ``summary.json`` (:func:`sensitivity_summary`), when the run samples a sensitivity design
 (``jaxguide sensitivity``): per output, the inputs ranked by total Sobol index (or Morris μ*),
-from ``DIR/indices.csv`` if the command wrote it, else computed from the results.
+from the run's :func:`indices`, read or computed once per report.
 """
 
 from __future__ import annotations
@@ -28,7 +28,11 @@ _EXPLAIN = {     # by the ranking's key
 }
 
 
-def _indices(run_dir) -> pd.DataFrame:
+def indices(run_dir) -> pd.DataFrame | None:
+    """The run's indices table: ``DIR/indices.csv`` if the command wrote it, else computed from
+    the results; None if the run is not a sensitivity study."""
+    if not sens.is_sensitivity_run(run_dir):
+        return None
     path = Path(run_dir) / sens.INDICES_FILE
     if path.is_file():
         return pd.read_csv(path, keep_default_na=False, na_values=["NaN"])
@@ -52,11 +56,10 @@ def _ranking(table: pd.DataFrame) -> dict:
     return out
 
 
-def sensitivity_summary(run_dir) -> dict | None:
-    """The indices' method, file and ranking (None: not a sensitivity run)."""
-    if not sens.is_sensitivity_run(run_dir):
+def sensitivity_summary(table: pd.DataFrame | None, run_dir) -> dict | None:
+    """The method, file and ranking of the :func:`indices` ``table`` (None: not a sensitivity run)."""
+    if table is None:
         return None
-    table = _indices(run_dir)
     method = "sobol" if "ST" in table else "morris"
     return {"method": method, "indices_file": str(Path(run_dir) / sens.INDICES_FILE),
             "ranking": _ranking(table)}
@@ -68,11 +71,10 @@ def _top_line(rank: dict, key: str) -> str:
     return ", ".join(f"{i} ({v:.2f})" for i, v in list(zip(rank["inputs"], rank[key]))[:3])
 
 
-def section(doc: Doc, run_dir) -> None:
-    """Add "What drives failures" to ``doc`` if ``run_dir`` holds a sensitivity study."""
-    if not sens.is_sensitivity_run(run_dir):
+def section(doc: Doc, table: pd.DataFrame | None) -> None:
+    """Add "What drives failures" to ``doc`` from the :func:`indices` ``table`` (None: nothing)."""
+    if table is None:
         return
-    table = _indices(run_dir)
     key = _key(table)
     doc.h(1, "What drives failures")
     doc.p(_EXPLAIN[key] + (" With a grid: the indices of the first cell; "

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
-from jaxguide.analysis import stats, tuning
+from jaxguide.analysis import report_sensitivity, stats, tuning
 from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggregate,
                                      attach_axes, cell_table, interval, nonfinite_mask,
                                      ranked_recommendation, recommend, status_counts,
@@ -173,6 +173,7 @@ class ReportSummary:
     window: float | None
     worst: Worst
     recommendation: Recommendation
+    sensitivity_indices: pd.DataFrame | None    # of a sensitivity study (report_sensitivity)
     sensitivities: Sensitivities | Failed | None = None     # None: not asked
     holdout: Holdout | Failed | None = None                 # None: not asked
 
@@ -480,7 +481,8 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
                                     for p in CERTIFY_TARGETS]),
         figure_axes=fig_axes, figure_cells=fcells, pool_note=pool_note,
         ss=ss_verdict(df, window), window=window,
-        worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec)
+        worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec,
+        sensitivity_indices=report_sensitivity.indices(run.dir))
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells
