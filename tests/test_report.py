@@ -128,6 +128,11 @@ def test_report_files_and_sections(built, run_dir):
         assert data.startswith(PNG_MAGIC), ref
     # rerun commands for the worst engagements, with the run directory
     assert f"jaxguide rerun {run_dir} --id " in md
+    # the summary box counts the recommended cell's failures and the hold-out's in words that agree
+    box = md.split("## Summary", 1)[1].split("\n## ", 1)[0]
+    counts = re.findall(r"\b(\d+) (failures?)\b", box)
+    assert len(counts) >= 2, box
+    assert all((word == "failure") == (k == "1") for k, word in counts), counts
 
 
 def test_report_html_is_valid_and_self_contained(built):

@@ -47,6 +47,11 @@ def _axes_text(axes, values) -> str:
     return ", ".join(f"{axis_name(a)} = {rp.fmt_value(values[a])}" for a in axes if a in values)
 
 
+def _failures(k) -> str:
+    """``1 failure``, ``3 failures``."""
+    return f"{int(k)} failure{'' if int(k) == 1 else 's'}"
+
+
 def _axes_note(axes, values) -> str:
     """`` (K1 = 0.004, K2 = 6)``, or '' without grid axes."""
     text = _axes_text(axes, values)
@@ -71,14 +76,14 @@ def _recommend_item(s: ReportSummary) -> str:
         return f"**No recommended gains**: {s.recommendation.rule}."
     top = s.cells.loc[s.cells["cell"] == cells[0]].iloc[0]
     text = (f"**Recommended gains**: cell {int(top['cell'])}{_axes_note(s.run.axes, top)}, "
-            f"{int(top['k'])} failures in {int(top['n'])}, upper bound {fmt_p(top['upper'])} "
+            f"{_failures(top['k'])} in {int(top['n'])}, upper bound {fmt_p(top['upper'])} "
             "(chosen on the same samples: optimistic)")
     if isinstance(s.holdout, Failed):
         return text + f"; the hold-out run failed ({s.holdout.error})."
     if s.holdout is None or not len(s.holdout.table):
         return text + "; no hold-out check (`--holdout N`)."
     h = s.holdout.table.iloc[0]      # the top recommended cell: the hold-out runs them in order
-    return (text + f"; **hold-out** ({int(h['n'])} fresh samples): {int(h['k'])} failures, "
+    return (text + f"; **hold-out** ({int(h['n'])} fresh samples): {_failures(h['k'])}, "
             f"upper bound {fmt_p(h['upper'])}.")
 
 
