@@ -459,8 +459,10 @@ def test_recommendation_names_the_upper_bound_at_the_runs_confidence():
     from jaxguide.analysis.report_render import objective_labels
 
     assert set(objective_labels(0.9)) == set(C.OBJECTIVES)
-    for c, text in ((0.9, "one-sided 90 %"), (0.95, "one-sided 95 %"), (0.999, "one-sided 99.9 %")):
+    for c, text in ((0.9, "one-sided 90%"), (0.95, "one-sided 95%"), (0.975, "one-sided 97.5%"),
+                    (0.999, "one-sided 99.9%")):
         assert text in objective_labels(c)["upper"]
+        assert report_plots.fmt_level(c) == text.split()[-1]     # ':.0%' gives 98% and 100%
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -494,7 +496,11 @@ def test_figure_functions_on_empty_and_degenerate_tables():
     # an empty cell table with three grid axes: one panel saying so, not a division by zero
     three = _fake({"K1": [1.0], "K2": [2.0], "phi": [0.0]})
     axes = ["grid.K1", "grid.K2", "grid.phi"]
-    _png(report_plots.plot_violation_grid(C.attach_axes(C.cell_table(three), three, axes).iloc[:0], axes))
+    for used in (axes, axes[:2]):    # empty tables: one "no engagements" panel
+        fig = report_plots.plot_violation_grid(C.attach_axes(C.cell_table(three), three, used).iloc[:0],
+                                               used)
+        assert len(fig.axes) == 1 and "no engagements" in [t.get_text() for t in fig.axes[0].texts]
+        _png(fig)
     _png(report_plots.plot_cell_heatmap(pd.DataFrame(columns=["x", "y", "z", "v"]), "x", "y", "v",
                                         label="v", slice_by="z"))
     _png(distribution_plots.plot_eps_ecdf(empty))

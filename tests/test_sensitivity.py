@@ -160,6 +160,7 @@ def test_cli_sensitivity_end_to_end(tmp_path):
 
     res = build_report(out, worst=0, rerun=False, sensitivities=False, progress=None)
     assert res["sensitivity"]["method"] == "sobol"
+    assert res["sensitivity"]["indices_file"] == str(out / "indices.csv")
     assert set(res["sensitivity"]["ranking"]) == set(sens.OUTPUTS)
     assert "What drives failures" in (out / "report" / "report.html").read_text()
 
@@ -184,6 +185,7 @@ def test_report_computes_missing_indices_once(tmp_path, monkeypatch):
     res = build_report(out, worst=0, rerun=False, sensitivities=False, progress=None,
                        figure_helpers=0)
     assert len(calls) == 1
+    assert res["sensitivity"]["indices_file"] is None      # not written: computed here
     ranking = res["sensitivity"]["ranking"]
     for output, sub in written.groupby("output"):
         top = sub.dropna(subset=["ST"]).sort_values("ST", ascending=False)["input"].tolist()

@@ -52,7 +52,9 @@ class Design:
 
     def replicate_ids(self, sub: pd.DataFrame) -> np.ndarray | None:
         """Replicate of each row: R consecutive blocks of the ``sample`` index (as the study
-        draws them); None where the design is i.i.d. or the rows do not say."""
+        draws them); None where the design is i.i.d. (random, or a sensitivity design) or the rows
+        do not say (no ``sample`` column, or R does not divide the samples): the interval is then
+        the one :func:`jaxguide.analysis.intervals.failure_interval` gives without replicates."""
         if self.sampler == "random" or self.sampler in DESIGNS or "sample" not in sub:
             return None
         s = sub["sample"].to_numpy(dtype=np.int64)
@@ -104,6 +106,9 @@ def _mean(sub: pd.DataFrame, col: str) -> float:
 
 
 def _fraction_holds(sub: pd.DataFrame) -> dict:
+    """Fractions of the steady-state checks: each bound among the engagements where ε_ss was
+    evaluated and the bound is defined, the K2 condition among all; ``ss_not_evaluated``: the
+    finite engagements with an empty ε_ss window."""
     evaluated = sub[ss_evaluated(sub)]
     out = {"ss_not_evaluated": int((~nonfinite_mask(sub)).sum() - len(evaluated))}
     for col, bound, label in SS_BOUNDS:
@@ -170,7 +175,8 @@ def cell_table(df: pd.DataFrame, by: list[str] | None = None,
                design: Design = IID) -> pd.DataFrame:
     """Per-cell statistics: one :func:`aggregate` row per value combination of ``by`` (default
     the ``cell`` column; a subset of the grid axes gives the marginal over the others), and
-    ``extra``: further columns, each a reduction of a group's rows."""
+    ``extra``: further columns, each a reduction of a group's rows.  A group of several cells
+    (a marginal) has ``cell`` = "N cells"."""
     keys = list(by) if by else (["cell"] if "cell" in df else [])
 
     def stats_of(sub) -> dict:

@@ -11,7 +11,8 @@ from jaxguide.analysis import safemap_plot
 from jaxguide.analysis.document import Doc
 from jaxguide.analysis.safemap_run import CELLS, FIGURE, is_map_dir, load_map
 
-MAX_LISTED = 30     # undecided cells listed at most
+#: undecided cells listed at most
+MAX_LISTED = 30
 
 
 def map_summary(run_dir) -> dict | None:

@@ -62,6 +62,12 @@ def axis_label(name: str) -> str:
     return str(name).removeprefix("grid.")
 
 
+def fmt_level(confidence: float) -> str:
+    """A confidence level as the report writes it: 95%, 97.5%, 99.9% (``:.0%`` would round 0.999
+    to 100%)."""
+    return f"{100 * float(confidence):g}%"
+
+
 def fmt_value(v) -> str:
     """Compact tick / cell text: 3 significant digits, NaN as '—'."""
     try:
@@ -86,8 +92,10 @@ def _norm(values, kind: str, vmin=None, vmax=None, center=None):
     fin = values[np.isfinite(values)]
     if kind == "log":
         fin = fin[fin > 0]
-    lo = vmin if vmin is not None else (float(fin.min()) if fin.size else (1e-3 if kind == "log" else 0.0))
-    hi = vmax if vmax is not None else (float(fin.max()) if fin.size else 1.0)
+    lo_default, hi_default = (float(fin.min()), float(fin.max())) if fin.size else (
+        1e-3 if kind == "log" else 0.0, 1.0)
+    lo = vmin if vmin is not None else lo_default
+    hi = vmax if vmax is not None else hi_default
     if kind == "log":
         return LogNorm(lo, hi if hi > lo else lo * 10.0)
     if center is not None:
@@ -131,8 +139,8 @@ def _heatmap_axes(ax, cells: pd.DataFrame, x: str, y: str, value: str, norm, cma
                 label = _CellText().format(text, **{str(k): v for k, v in rec.items()})
             except (KeyError, ValueError, IndexError):
                 label = fmt_value(rec[value])
-            grey = Z[i, j] is np.ma.masked                                # a light cell
-            red, green, blue, _ = (1.0, 1.0, 1.0, 1.0) if grey else cm(norm(Z[i, j]))
+            # black text on light cells (the grey of a masked cell is light), white on dark ones
+            red, green, blue, _ = cm(np.ma.masked if Z[i, j] is np.ma.masked else norm(Z[i, j]))
             dark = 0.299 * red + 0.587 * green + 0.114 * blue < 0.5     # luminance
             ax.text(j, i, label, ha="center", va="center", fontsize=9 if len(xs) <= 6 else 7,
                     color="white" if dark else "black")
@@ -219,8 +227,9 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
                     line_label: str | None = None) -> Figure:
     """A per-cell value against one grid axis: ``lo``/``hi`` name interval columns (error bars),
     ``refs`` are ``(column, label)`` reference curves drawn dashed (e.g. a predicted bound);
-    ``logx`` defaults to a positive axis spanning over a factor 20.  ``label`` names the y axis,
-    ``line_label`` the line in the legend (default ``label``; say the interval's level there)."""
+    ``logx`` defaults to log when the axis is positive and spans over a factor 20.  ``label``
+    names the y axis, ``line_label`` the line in the legend (default ``label``; say the interval's
+    level there)."""
     if ax is None:
         ax = fixed_figure(7.5, 4.6)[1][0, 0]
     if not len(cells) or value not in cells:
@@ -237,7 +246,8 @@ def plot_cell_lines(cells: pd.DataFrame, x: str, value: str, *, label: str,
             ax.plot(_num(srt[x]), _num(srt[col]), ls="--", marker="x", color=colour, lw=1.1, label=lab)
     xs = _num(cells[x])
     if logx is None:
-        logx = bool(np.isfinite(xs).any() and np.nanmin(xs) > 0 and np.nanmax(xs) / np.nanmin(xs) > 20)
+        lo_x, hi_x = (np.nanmin(xs), np.nanmax(xs)) if np.isfinite(xs).any() else (0.0, 0.0)
+        logx = bool(lo_x > 0 and hi_x / lo_x > 20)
     if logx:
         ax.set_xscale("log")
     if logy:
@@ -279,18 +289,21 @@ def plot_cell_bars(cells: pd.DataFrame, value: str, *, label: str, lo: str | Non
 def plot_grid_metric(cells: pd.DataFrame, axes: Sequence[str], value: str, *, label: str,
                      lo: str | None = None, hi: str | None = None, title: str | None = None,
                      path=None, refs: Sequence[tuple[str, str]] = (), hline: float | None = None,
-                     hline_label: str | None = None, **heatmap_kw) -> Figure:
+                     hline_label: str | None = None, line_label: str | None = None,
+                     **heatmap_kw) -> Figure:
     """Dispatch on the number of grid axes: 0 → bars, 1 → line (``refs``: dashed reference
-    curves; ``hline``: a horizontal line), 2 → heatmap, 3 → one heatmap panel per value of
+    curves; ``hline``: a horizontal line; ``line_label``: the bars' or line's legend entry, e.g.
+    the level of the ``lo``/``hi`` interval), 2 → heatmap, 3 → one heatmap panel per value of
     the third axis.  (For more axes pass the marginal cell table over the first three;
     :func:`jaxguide.analysis.cells.cell_table` computes it.)"""
     axes = list(axes)
     if len(axes) == 0:
-        return plot_cell_bars(cells, value, label=label, lo=lo, hi=hi, title=title, path=path)
+        return plot_cell_bars(cells, value, label=label, lo=lo, hi=hi, title=title, path=path,
+                              bar_label=line_label)
     if len(axes) == 1:
         return plot_cell_lines(cells, axes[0], value, label=label, lo=lo, hi=hi, title=title, path=path,
                                hline=hline, hline_label=hline_label, logy=heatmap_kw.get("scale") == "log",
-                               refs=refs)
+                               refs=refs, line_label=line_label)
     return plot_cell_heatmap(cells, axes[0], axes[1], value, label=label, title=title, path=path,
                              slice_by=axes[2] if len(axes) > 2 else None, **heatmap_kw)
 
@@ -303,7 +316,7 @@ def plot_violation_grid(cells: pd.DataFrame, axes: Sequence[str], *, confidence:
     else against the one axis or per cell, with the two-sided interval as error bars.  Needs the
     cell columns ``k, n, p_hat, ci_lo, ci_hi, upper``."""
     axes = list(axes)
-    pct = f"{confidence:.0%}"
+    pct = fmt_level(confidence)
     if len(axes) <= 1 or not len(cells):
         fig, ((ax,),) = fixed_figure(8.0, 4.8)
         if not len(cells):

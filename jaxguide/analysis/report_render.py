@@ -17,8 +17,7 @@ from jaxguide.analysis import report_plots as rp
 from jaxguide.analysis import report_map, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
-from jaxguide.analysis.report_summary import (Failed, ReportSummary, provenance_rows, study_text,
-                                              with_axes)
+from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
@@ -61,7 +60,7 @@ def _axes_note(axes, values) -> str:
 # ====================================================================== the verdict
 
 def _rate_item(s: ReportSummary) -> str:
-    o, pct = s.overall, f"{s.options.confidence:.0%}"
+    o, pct = s.overall, rp.fmt_level(s.options.confidence)
     head = (f"**Failure rate {fmt_p(o['p_hat'])}**: {o['k']} of {o['n']} engagements failed "
             f"(failures = violations + non-finite = {o['n_violated']} + {o['n_nonfinite']}); ")
     if o.get("method") == "none":
@@ -119,12 +118,11 @@ def _warnings(s: ReportSummary) -> list[str]:
             out.append(f"Warning: the paper's condition on K2 (K2 > sup|Δ|) is not met in "
                        f"{int(bad.sum())} of {len(df)} engagements ({n_cells} cell(s)): the "
                        "barrier guarantee is not proven there.")
-    # a section's error: only a Failed one has it
-    for what, err in (("re-simulation", s.worst.rerun_error),
-                      ("hold-out", getattr(s.holdout, "error", None)),
-                      ("gain sensitivities", getattr(s.sensitivities, "error", None))):
-        if err is not None:
-            out.append(f"Warning: the {what} failed ({err}).")
+    errors = [("re-simulation", s.worst.rerun_error)]
+    errors += [(what, sec.error) for what, sec in (("hold-out", s.holdout),
+                                                    ("gain sensitivities", s.sensitivities))
+               if isinstance(sec, Failed)]
+    out += [f"Warning: the {what} failed ({err})." for what, err in errors if err is not None]
     return out
 
 
@@ -147,14 +145,14 @@ def _study_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Study and provenance", collapsed=True)
     doc.p(f"Run directory: `{run.dir}`. Engagements: **{len(s.df)}** in **{len(s.cells)}** grid "
           f"cell(s); grid axes: {', '.join(f'`{a}`' for a in run.axes) or 'none'}.")
-    doc.table(provenance_rows(run))
+    doc.table(s.provenance)
     if run.study:
         doc.p("Study file (`study.toml`):")
-        doc.code(study_text(run), lang="toml")
+        doc.code(s.study_text, lang="toml")
 
 
 def _overall_section(doc: Doc, s: ReportSummary) -> None:
-    pct, o, cert = f"{s.options.confidence:.0%}", s.overall, s.certification
+    pct, o, cert = rp.fmt_level(s.options.confidence), s.overall, s.certification
     doc.h(1, "Violation probability")
     how = ("exact (Clopper–Pearson)" if o.get("method") == "clopper-pearson"
            else f"`{o.get('method')}` ({o.get('interval_note')})")
@@ -181,7 +179,7 @@ def _overall_section(doc: Doc, s: ReportSummary) -> None:
 
 
 def _cells_section(doc: Doc, s: ReportSummary) -> None:
-    pct, cells = f"{s.options.confidence:.0%}", s.cells
+    pct, cells = rp.fmt_level(s.options.confidence), s.cells
     doc.h(2, "Per grid cell")
     doc.p(f"k = failures, p_hat = k/n, [ci_lo, ci_hi] two-sided {pct}, upper = one-sided "
           f"{pct}, both by the `method` column (clopper-pearson: exact, for k = 0 upper = "
@@ -234,7 +232,7 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
         doc.p("Main grid axes: " + ", ".join(f"`{a}`" for a in axes[:2])
               + (f"; one panel per value of `{axes[2]}`" if len(axes) > 2 else "") + ".")
     doc.figure("grid_violation", f"Violation probability per cell: observed k/n and the exact "
-               f"one-sided {s.options.confidence:.0%} upper bound (Clopper–Pearson).",
+               f"one-sided {rp.fmt_level(s.options.confidence)} upper bound (Clopper–Pearson).",
                rp.plot_violation_grid, s.figure_cells, axes, confidence=s.options.confidence)
     if {"eps_ss_p95", "ss_bound_printed_med"} <= set(cells):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -402,7 +400,7 @@ def _worst_section(doc: Doc, s: ReportSummary) -> None:
 def objective_labels(confidence: float) -> dict:
     """The recommendation's objectives (:data:`jaxguide.analysis.cells.OBJECTIVES`) as the report
     names them, the upper bound at the run's confidence."""
-    return {"upper": f"violation probability, one-sided {100 * confidence:g} % upper bound (↓)",
+    return {"upper": f"violation probability, one-sided {rp.fmt_level(confidence)} upper bound (↓)",
             "margin_worst": "worst margin min(b − ε, ε + a) over the cell (m, ↑)",
             "effort_median": "median effort ∫J dt (↓)",
             "t_conv_p90": "90th-percentile convergence time (s; ∞ if > 10 % never settle; ↓)"}
@@ -433,8 +431,8 @@ def _holdout_section(doc: Doc, s: ReportSummary) -> None:
         return
     doc.p(f"Independent samples (seed {s.holdout.seed}, not used to choose the cells; the same fresh "
           f"initial conditions for every cell, i.e. common random numbers). Exact intervals at "
-          f"{s.options.confidence:.0%}; `upper (selection run)` is the bound the cell had in the run that "
-          "chose it.")
+          f"{rp.fmt_level(s.options.confidence)}; `upper (selection run)` is the bound the cell had "
+          "in the run that chose it.")
     doc.table(s.holdout.table, fmt=_p_fmt("upper (selection run)"))
 
 

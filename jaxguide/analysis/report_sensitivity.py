@@ -15,7 +15,8 @@ from jaxguide.analysis.document import Doc
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import RunDir, load_results
 
-FIGURE_OUTPUTS = ("failed", "margin_min")      # the outputs the section shows a figure of
+#: the outputs the section shows a figure of
+FIGURE_OUTPUTS = ("failed", "margin_min")
 _EXPLAIN = {     # by the ranking's key
     "ST": "Sobol indices from a Saltelli design: S1 is the share of the output's variance "
           "explained by the input alone, ST the share it takes part in, interactions "
@@ -61,7 +62,8 @@ def sensitivity_summary(table: pd.DataFrame | None, run_dir) -> dict | None:
     if table is None:
         return None
     method = "sobol" if "ST" in table else "morris"
-    return {"method": method, "indices_file": str(Path(run_dir) / sens.INDICES_FILE),
+    path = Path(run_dir) / sens.INDICES_FILE      # None: computed from the results, not written
+    return {"method": method, "indices_file": str(path) if path.is_file() else None,
             "ranking": _ranking(table)}
 
 

@@ -174,6 +174,8 @@ class ReportSummary:
     worst: Worst
     recommendation: Recommendation
     sensitivity_indices: pd.DataFrame | None    # of a sensitivity study (report_sensitivity)
+    provenance: pd.DataFrame                    # meta.json as (field, value) rows
+    study_text: str                             # the study file ('' without a study)
     sensitivities: Sensitivities | Failed | None = None     # None: not asked
     holdout: Holdout | Failed | None = None                 # None: not asked
 
@@ -395,13 +397,13 @@ def _sensitivity_table(sens: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-CHATTERING_NOTE = (
+SENSITIVITY_CHATTERING_NOTE = (
     "**phi = 0 (exact sign, no boundary layer)**: the sliding law switches discontinuously "
     "(grad of sign(z) is 0), and the derivative describes the *chattering sequence* (the fixed "
     "sequence of sign values of this run); it is not the derivative of the averaged sliding "
     "motion, and finite differences across a sign switch disagree with it (see "
     "docs/differentiation.md). A boundary layer phi > 0 gives a smooth, meaningful derivative.")
-RANDOM_INPUTS_NOTE = ("The run has random target / disturbance inputs: the sensitivities use "
+SENSITIVITY_KEY0_NOTE = ("The run has random target / disturbance inputs: the sensitivities use "
                       "the draw of key 0, not this engagement's own key.")
 
 
@@ -419,8 +421,8 @@ def compute_sensitivities(run: Run, df: pd.DataFrame, recommended_cells: list, s
         # cheaper to compile (the section's runtime is mostly compilation)
         sens = tuning.gain_sensitivities(params, cfg, temperature=temperature, mode="fwd",
                                          checkpoint=False)
-    notes = [n for n, on in ((CHATTERING_NOTE, phi == 0.0),
-                             (RANDOM_INPUTS_NOTE, bool(cfg.random_inputs))) if on]
+    notes = [n for n, on in ((SENSITIVITY_CHATTERING_NOTE, phi == 0.0),
+                             (SENSITIVITY_KEY0_NOTE, bool(cfg.random_inputs))) if on]
     return Sensitivities(
         id=int(row["id"]), cell=None if cell is None else int(cell), recommended_cell=recommended,
         tf=float(cfg.tf), dt=float(cfg.dt), phi=phi, temperature=temperature,
@@ -482,7 +484,8 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         figure_axes=fig_axes, figure_cells=fcells, pool_note=pool_note,
         ss=ss_verdict(df, window), window=window,
         worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec,
-        sensitivity_indices=report_sensitivity.indices(run.dir))
+        sensitivity_indices=report_sensitivity.indices(run.dir), provenance=provenance_rows(run),
+        study_text=study_text(run) if run.study else "")
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells

@@ -45,7 +45,7 @@ def run_study_of(run: Run) -> Study:
     return load_study(src if src.is_file() else run.study)
 
 
-def run_config(run: Run, study: Study | None = None) -> SimConfig:
+def run_config(run: Run, *, study: Study | None = None) -> SimConfig:
     """The SimConfig the run used (random inputs on iff any engagement needs them)."""
     ri = bool(run.meta["random_inputs"]) if "random_inputs" in run.meta else needs_random_inputs(run.df)
     return (study or run_study_of(run)).config(ri)

@@ -58,15 +58,16 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
     """
     finite, evaluated = ~nonfinite_mask(df), ss_evaluated(df)
     not_evaluated = int((finite & ~evaluated).sum())
-    if window is not None:
-        settled = pd.Series(reaching_time_estimate(df) < window, index=df.index)
+    settled = (None if window is None      # reaching phase over before the window starts
+               else pd.Series(reaching_time_estimate(df) < window, index=df.index))
     table, out = [], {}
     for col, bcol, label in SS_BOUNDS:
         if col not in df:
             out[f"{label}_fail_cells"] = []
             continue
-        applicable = (evaluated & pd.to_numeric(df[bcol], errors="coerce").notna() if bcol in df
-                      else evaluated)
+        applicable = evaluated
+        if bcol in df:
+            applicable = applicable & pd.to_numeric(df[bcol], errors="coerce").notna()
         holds = df.loc[applicable, col].astype(bool)
         frac = float(holds.mean()) if len(holds) else None
         row = {"bound": label, "finite engagements": int(finite.sum()),

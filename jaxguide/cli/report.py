@@ -20,7 +20,7 @@ def cmd_report(args) -> int:
     if args.holdout_seed is not None:
         checks.check_seed("--holdout-seed", args.holdout_seed)
     checks.check_out("--out", args.out if args.out is not None else run_dir / "report")
-    from jaxguide.analysis import report  # lazy: keeps --help and argument errors fast
+    from jaxguide.analysis import report, report_plots  # lazy: keeps --help and argument errors fast
 
     summary = report.build_report(
         run_dir, args.out, worst=args.worst, holdout=args.holdout, confidence=args.confidence,
@@ -31,7 +31,7 @@ def cmd_report(args) -> int:
         **({} if args.conv_tol is None else {"conv_tol": args.conv_tol}))
     o = summary["overall"]
     print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
-          f"{args.confidence:.0%} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
+          f"{report_plots.fmt_level(args.confidence)} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
           f"{o['upper']:.3g}; recommended cells {summary['recommendation']['recommended_cells']} "
           f"-> {summary['files']['html']}")
     return 0
