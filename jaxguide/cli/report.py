@@ -29,9 +29,9 @@ def cmd_report(args) -> int:
         sensitivities=not args.no_sensitivities, fig_format=args.format, figure_helpers=None,
         progress=None if args.quiet else report.PhaseBars(),
         **({} if args.conv_tol is None else {"conv_tol": args.conv_tol}))
-    o = summary["overall"]
+    o, level = summary["overall"], report_plots.fmt_level(args.confidence)
     print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
-          f"{report_plots.fmt_level(args.confidence)} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
+          f"{level} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
           f"{o['upper']:.3g}; recommended cells {summary['recommendation']['recommended_cells']} "
           f"-> {summary['files']['html']}")
     return 0
