@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from jaxguide.analysis.cells import nonfinite_mask
 from jaxguide.analysis.plots import _bound_lines, _empty, _finish, _num, _styled, fixed_figure
 from jaxguide.analysis.stats import ecdf
 
@@ -21,9 +22,7 @@ def finite_rows(df: pd.DataFrame) -> tuple[pd.DataFrame, int]:
     """Rows whose state stayed finite (``nonfinite`` False), and how many were dropped: a
     non-finite engagement's metrics froze at its last finite sample (often astronomically large
     just before the blow-up), so distributions leave it out."""
-    if "nonfinite" not in df or not len(df):
-        return df, 0
-    bad = df["nonfinite"].astype(bool).to_numpy()
+    bad = nonfinite_mask(df)
     return df[~bad], int(bad.sum())
 
 

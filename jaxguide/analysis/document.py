@@ -104,7 +104,8 @@ class Doc:
     def to_markdown(self, fig_dir: Path) -> str:
         """The Markdown document; its figures linked in ``fig_dir`` (relative to it)."""
         files = {k: (fig_dir / v.name).as_posix() for k, v in self.figures.files.items()}
-        return _MD_ENV.get_template("report.md.j2").render(files=files, **vars(self))
+        return _MD_ENV.get_template("report.md.j2").render(files=files, blocks=self.blocks,
+                                                           **self._box())
 
     def to_html(self) -> str:
         """The HTML page: the verdict, a table of contents, a ``<section>`` (or collapsed
@@ -125,8 +126,13 @@ class Doc:
             if b["kind"] == "h" and b["level"] == 2:
                 sections[-1]["subs"].append((b["id"], b["text"]))
         intro, *sections = sections
-        return _ENV.get_template("report.html.j2").render(
-            **dict(vars(self), intro=intro["blocks"], sections=sections))
+        return _ENV.get_template("report.html.j2").render(intro=intro["blocks"], sections=sections,
+                                                          **self._box())
+
+    def _box(self) -> dict:
+        """What both templates show around the blocks: the title, the summary box, the footer."""
+        return dict(title=self.title, verdict=self.verdict, warnings=self.warnings,
+                    verdict_code=self.verdict_code, footer=self.footer)
 
 
 def format_cell(v, f=None) -> str:

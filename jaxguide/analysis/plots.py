@@ -308,8 +308,8 @@ def plot_trajectory_3d(df, title: str | None = None, path=None, ax=None,
         Xf = X[ok]
         lw = 1.0 if who == "pursuer" else 1.8
         ax.plot(Xf[:, 0], Xf[:, 1], Xf[:, 2], color=colour, lw=lw, label=who)
-        for i, marker, ms, where in ((0, "o", 7.7, "start"), (-1, "s", 6.3, "end")):
-            if len(Xf):     # one-point lines: cheaper to draw and to show in the legend than scatter
+        if len(Xf):     # one-point lines: cheaper to draw and to show in the legend than scatter
+            for i, marker, ms, where in ((0, "o", 7.7, "start"), (-1, "s", 6.3, "end")):
                 ax.plot(*Xf[i, :, None], color=colour, marker=marker, ms=ms, mec="k", ls="none",
                         label=f"{who} {where}")
     allX = np.concatenate([P, T])
