@@ -48,11 +48,13 @@ from scipy.special import logsumexp, xlog1py, xlogy
 
 from jaxguide import __version__
 from jaxguide.analysis.resimulate import pin_study
+from jaxguide.analysis.sizes import check_target_p
 from jaxguide.analysis.stats import clopper_pearson, samples_to_certify
 from jaxguide.model.metrics import failed
+from jaxguide.sim.errors import check_engagements
 from jaxguide.sim.validation import InputError
 from jaxguide.study.parse import load_study
-from jaxguide.study.rundir import write_json
+from jaxguide.study.rundir import RunDir, atomic_write_bytes, create_dir, remove_stale, write_json
 from jaxguide.study.runner import code_revision, run_plan
 from jaxguide.study.spec import Study
 from jaxguide.study.table import cell_grid_values, expand
@@ -319,23 +321,51 @@ def _request(raw: dict, target_p, confidence, max_samples, batch, seed) -> dict:
             "batch": int(batch), "seed": int(seed)}
 
 
-def _open(out: Path, request: dict, resume: bool) -> None:
-    """Create ``out`` (writing the request) or check that a resumed one asked the same."""
+def _read_request(path: Path) -> dict:
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        stored = exc
+    if not isinstance(stored, dict):
+        raise InputError(f"--resume: {path} is damaged ({stored}); the certification cannot be "
+                         f"continued: remove {str(path.parent)!r} and certify again") from None
+    return stored
+
+
+def _open(out: Path, request: dict, resume: bool) -> RunDir:
+    """Create ``out`` holding the request (:func:`jaxguide.study.rundir.create_dir`: in one
+    step) or check that a resumed one asked the same; returns it locked (the caller unlocks
+    it), its dead writers' temporary files removed."""
     path = out / REQUEST_FILE
-    if path.exists():
-        if not resume:
+
+    def check(resuming: bool) -> None:
+        if not path.exists():
+            return
+        if not resuming:
             raise InputError(f"--out: {str(out)!r} already holds a certification; pass --resume "
                              "to continue it, or choose another directory")
-        stored = json.loads(path.read_text())
+        stored = _read_request(path)
         diff = [k for k in request if k != "max_samples" and stored.get(k) != request[k]]
         if diff:
             raise InputError(f"--resume: {', '.join(diff)} differ from the certification in "
                              f"{str(out)!r}; use a new --out directory")
-    elif out.exists() and any(out.iterdir()):
-        raise InputError(f"--out: {str(out)!r} exists and is not a certification directory; "
-                         "choose a new or empty directory")
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(path, request)
+
+    check(resume)
+    if not path.exists():
+        if out.exists() and any(out.iterdir()):
+            raise InputError(f"--out: {str(out)!r} exists and is not a certification directory; "
+                             "choose a new or empty directory")
+        create_dir(out, lambda tmp: write_json(tmp / REQUEST_FILE, request))
+    rd = RunDir(out)
+    rd.lock()
+    try:
+        check(True)     # again under the lock (also: this creation's own request)
+    except InputError:
+        rd.unlock()
+        raise
+    remove_stale(out)
+    remove_stale(out / "batches")
+    return rd
 
 
 def run_certification(study_path, out, target_p: float, confidence: float, max_samples: int,
@@ -350,20 +380,39 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     looked at after every engagement (:func:`decide`); the engagements of the
     last batch after the verdict are computed but not counted.  Writes
     ``certificate.json`` and ``certificate.html``; returns the certificate.
+    Every input is checked (the first batch's study and parameters included) before
+    ``out`` is created, so a refusal leaves nothing.
     """
     _check(target_p, confidence)
+    check_target_p("--target-p", target_p)
+    check_engagements("--batch", batch, "a batch")
+    check_engagements("--max-samples", max_samples, "the budget")
     out = Path(out)
     study = load_study(study_path)
     raw = pinned_raw(study, cell, values)
     seed = study.seed if seed is None else int(seed)
     request = _request(raw, target_p, confidence, max_samples, batch, seed)
-    _open(out, request, resume)
+
+    def batch_raw(b: int) -> dict:
+        return {**raw, "samples": int(batch), "seed": batch_seed(seed, b)}
+
+    expand(load_study(batch_raw(0)))          # the batches' values checked, nothing written
+    rd = _open(out, request, resume)
+    try:
+        return _certify_locked(out, study, raw, request, batch_raw, target_p, confidence,
+                               max_samples, progress, run_kw)
+    finally:
+        rd.unlock()
+
+
+def _certify_locked(out: Path, study: Study, raw: dict, request: dict, batch_raw, target_p,
+                    confidence, max_samples, progress, run_kw) -> dict:
+    """:func:`run_certification` once ``out`` is open and locked."""
     flags, state = [], dict(verdict="undecided", n=0, k=0)
     b = 0
     while state["verdict"] == "undecided" and len(flags) < max_samples:
         bdir = out / "batches" / f"batch_{b:04d}"
-        braw = {**raw, "samples": int(batch), "seed": batch_seed(seed, b)}
-        df = run_plan(expand(load_study(braw)), out=bdir, resume=bdir.exists(), **run_kw)
+        df = run_plan(expand(load_study(batch_raw(b))), out=bdir, resume=bdir.exists(), **run_kw)
         flags.extend(failed(df).tolist())
         state = decide(np.array(flags[:max_samples]), target_p, confidence)
         b += 1
@@ -374,7 +423,7 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     # the study file's fingerprint (which study); the request holds the pinned one (which gains)
     cert.update(study_fingerprint=study.fingerprint(), pinned_fingerprint=request["study_fingerprint"])
     write_json(out / CERTIFICATE_FILE, cert)
-    (out / HTML_FILE).write_text(certificate_html(cert))
+    atomic_write_bytes(out / HTML_FILE, certificate_html(cert).encode())
     return cert
 
 

@@ -36,7 +36,7 @@ def indices(run_dir) -> pd.DataFrame | None:
         return None
     path = Path(run_dir) / sens.INDICES_FILE
     if path.is_file():
-        return pd.read_csv(path, keep_default_na=False, na_values=["NaN"])
+        return sens.read_indices(path)
     study = load_study(RunDir(run_dir).study)
     return sens.indices_table(study, load_results(run_dir))
 

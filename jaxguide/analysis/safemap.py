@@ -48,11 +48,10 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis.intervals import failure_interval
+from jaxguide.analysis.sizes import SPLIT_AFTER_LOOKS
 
 VERDICTS = ("safe", "unsafe", "undecided")
 ERROR_CONTROL = "bonferroni-over-looks"
-#: looks an undecided cell gets before it is split (below the final depth)
-SPLIT_AFTER_LOOKS = 2
 #: offset of the draw keys, so a map's draws never coincide with a sweep's per-cell draws
 BLOCK_KEY0 = 2**40
 CELL_COLUMNS = ("cell", "depth", "i", "j", "lo_1", "hi_1", "lo_2", "hi_2", "n", "k", "looks",

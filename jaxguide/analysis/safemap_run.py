@@ -39,16 +39,19 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from jaxguide.analysis import safemap as sm
 from jaxguide.analysis import safemap_plot
+from jaxguide.analysis.sizes import check_map_sizes, check_target_p
 from jaxguide.model.metrics import failed
 from jaxguide.sim import validation
+from jaxguide.sim.errors import check_engagements
 from jaxguide.sim.validation import InputError
 from jaxguide.study import dask_runner
 from jaxguide.study.chunks import ChunkRunner, compute_chunk
-from jaxguide.study.rundir import (RunDir, atomic_parquet, atomic_write_bytes, write_json,
-                                   x64_enabled)
+from jaxguide.study.rundir import (RunDir, atomic_parquet, atomic_write_bytes, create_dir,
+                                   write_json, x64_enabled)
 from jaxguide.study.runner import code_revision, device_description, summarize
 from jaxguide.study.spec import Study
 from jaxguide.study.table import (Plan, period_steps_column, base_columns, needs_random_inputs,
@@ -56,6 +59,8 @@ from jaxguide.study.table import (Plan, period_steps_column, base_columns, needs
 from jaxguide.study.toml_io import study_text
 
 MAP_JSON, CELLS, FIGURE = "map.json", "cells.parquet", "map.png"
+#: what the readers of map.json use (load_map checks them)
+MAP_KEYS = ("map", "cells", "verdicts", "engagements", "rounds", "stop", "look_confidence")
 
 
 # --------------------------------------------------------------------------- settings
@@ -82,12 +87,13 @@ def map_spec(study: Study, axes: tuple[str, str], target_p: float, **kw) -> sm.M
         if not lo < hi:
             raise InputError(f"grid.{a}: the map needs a range; got a single value {lo:g}")
         out.append(sm.MapAxis(a, lo, hi, sm.axis_scale(v, spec_raw.get(a))))
-    if not 0.0 < target_p < 1.0:
-        raise InputError(f"--target-p: {target_p:g} is out of range; allowed: 0 < P < 1")
+    check_target_p("--target-p", target_p)
     spec = sm.MapSpec(tuple(out), float(target_p), **kw)
     if not 0.5 < spec.confidence < 1.0:
         raise InputError(f"--confidence: {spec.confidence:g} is out of range; allowed: "
                          "0.5 < C < 1")
+    check_map_sizes(spec.coarse, spec.depth, spec.per_look, spec.looks, spec.dense,
+                    spec.confidence, spec.budget, None)
     cost = spec.per_look * (spec.looks if spec.dense else 1)
     if spec.budget is not None and spec.budget < cost:
         raise InputError(f"--budget: {spec.budget} is below one look of one cell; allowed: "
@@ -253,7 +259,9 @@ class _Chunks:
 # --------------------------------------------------------------------------- the directory
 
 
-def _open(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, resume: bool) -> dict:
+def _check_open(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, resume: bool) -> dict | None:
+    """Every check of :func:`_open`, with nothing written: the stored meta of a map to resume,
+    or None (a new directory)."""
     if rd.meta.exists():
         if not resume:
             raise InputError(f"--out: {str(rd.path)!r} already holds a run; pass --resume to "
@@ -261,22 +269,51 @@ def _open(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, resume: bool) 
         try:   # not rd.read_meta(): a running map's meta has no engagement count yet
             meta = json.loads(rd.meta.read_text())
         except (OSError, ValueError) as exc:
-            raise InputError(f"--resume: cannot read {rd.meta}: {exc}") from None
+            raise InputError(f"--resume: cannot read {rd.meta} (damaged: {exc}); remove "
+                             f"{str(rd.path)!r} and run the map again") from None
         same = json.loads(json.dumps(spec.canonical()))
-        if meta.get("kind") != "map" or meta.get("fingerprint") != study.fingerprint() \
-                or meta.get("map") != same:
+        if not isinstance(meta, dict) or meta.get("kind") != "map" \
+                or meta.get("fingerprint") != study.fingerprint() or meta.get("map") != same:
             raise InputError(f"--resume: {str(rd.path)!r} holds a different study or map "
                              "settings; use a new --out directory")
-        if int(meta.get("chunk", -1)) != chunk or bool(meta.get("x64")) != x64_enabled():
+        if meta.get("chunk") != chunk or bool(meta.get("x64")) != x64_enabled():
             raise InputError(f"--chunk/--x64: resume with the interrupted map's chunk "
                              f"{meta.get('chunk')} and x64 = {meta.get('x64')}")
         return meta
     if rd.path.exists() and any(rd.path.iterdir()):
         raise InputError(f"--out: {str(rd.path)!r} exists and is not a run directory "
                          "(no meta.json); choose a new or empty directory")
-    rd.chunks.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(rd.study, study_text(study).encode())
-    return {}
+    return None
+
+
+def _open(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, resume: bool) -> dict:
+    """Create the map's directory (:func:`jaxguide.study.rundir.create_dir`: ``chunks/``,
+    ``study.toml``, a ``meta.json`` "created") or check the one to resume; returns the stored
+    meta (``{}``: new).  The directory is locked on return; the caller unlocks it."""
+    stored = _check_open(rd, study, spec, chunk, resume)
+    if stored is None:
+        def fill(tmp: Path) -> None:
+            (tmp / "chunks").mkdir()
+            atomic_write_bytes(tmp / "study.toml", study_text(study).encode())
+            write_json(tmp / "meta.json", _meta(study, spec, chunk, "created"))
+
+        create_dir(rd.path, fill)
+    rd.lock()
+    try:     # again under the lock: the run that held it may have changed meta.json
+        stored = _check_open(rd, study, spec, chunk, True) or {}
+    except InputError:
+        rd.unlock()
+        raise
+    rd.remove_temporaries()
+    return stored
+
+
+def _first_round(rows: "_Rows", spec: sm.MapSpec) -> None:
+    """Check the first round's parameters before anything is written (the refusal of a bad
+    value leaves no directory); later rounds are checked as they come."""
+    table = rows.round_table(rows.blocks(sm.initial_cells(spec)), 0)
+    validation.validate(params_from_table(table), rows.study.config(needs_random_inputs(table)),
+                        warn=False)
 
 
 def _meta(study: Study, spec: sm.MapSpec, chunk: int, status: str) -> dict:
@@ -298,14 +335,25 @@ def run_map(study: Study, spec: sm.MapSpec, out, chunk: int | None = None, resum
     each round's chunks are computed on its workers (same files as a local map).
     """
     t0 = time.perf_counter()
+    if chunk is not None:
+        check_engagements("--chunk", chunk, "a chunk")
     chunk = int(chunk or 4 * spec.per_look)
-    rd = RunDir(out)
-    stored = _open(rd, study, spec, chunk, resume)
-    rd.remove_temporaries()
+    rows, rd = _Rows(study, spec), RunDir(out)
+    _first_round(rows, spec)
+    stored = _open(rd, study, spec, chunk, resume)    # locks rd
+    try:
+        return _run_locked(rd, study, spec, chunk, stored, rows, devices, progress, scheduler, t0)
+    finally:
+        rd.unlock()
+
+
+def _run_locked(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, stored: dict,
+                rows: _Rows, devices, progress, scheduler, t0: float) -> dict:
+    """:func:`run_map` once its directory is open and locked."""
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     created = stored.get("created") or now
     rd.write_meta({**_meta(study, spec, chunk, "running"), "created": created})
-    rows, chunks = _Rows(study, spec), _Chunks(rd, study, spec, chunk, devices, scheduler)
+    chunks = _Chunks(rd, study, spec, chunk, devices, scheduler)
 
     def look(wanted):
         blocks = rows.blocks(wanted)
@@ -364,8 +412,24 @@ def load_map(run_dir) -> tuple[sm.MapSpec, pd.DataFrame, dict]:
     if not is_map_dir(p):
         raise InputError(f"RUN_DIR: {str(p)!r} holds no map ({MAP_JSON}, {CELLS}); allowed: "
                          "a directory written by 'jaxguide map'")
-    info = json.loads((p / MAP_JSON).read_text())
-    return spec_from_json(info["map"]), pd.read_parquet(p / CELLS), info
+    redo = f"re-run the map with --resume on {str(p)!r} to rewrite it"
+    try:
+        info = json.loads((p / MAP_JSON).read_text(encoding="utf-8"))
+        missing = [k for k in MAP_KEYS if k not in info]
+        if missing:
+            raise KeyError(missing[0])
+        spec = spec_from_json(info["map"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InputError(f"RUN_DIR: {p / MAP_JSON} is damaged ({type(exc).__name__}: {exc}); "
+                         f"{redo}") from None
+    try:
+        cells = pd.read_parquet(p / CELLS)
+    except (OSError, ValueError, pa.ArrowException) as exc:
+        raise InputError(f"RUN_DIR: {p / CELLS} is damaged ({exc}); {redo}") from None
+    missing = [c for c in sm.CELL_COLUMNS if c not in cells.columns]
+    if missing:
+        raise InputError(f"RUN_DIR: {p / CELLS} is damaged (no column {missing[0]!r}); {redo}")
+    return spec, cells, info
 
 
 def compare_dirs(map_dir, dense_dir) -> dict:

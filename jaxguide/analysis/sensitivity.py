@@ -36,11 +36,12 @@ from scipy.stats import norm
 
 from jaxguide.analysis.cells import nonfinite_mask
 from jaxguide.analysis.plots import save_figure
+from jaxguide.analysis.sizes import check_bootstrap
 from jaxguide.model.metrics import failed
 from jaxguide.sim.validation import InputError
 from jaxguide.study.designs import DESIGNS, block_size, morris_delta
 from jaxguide.study.parse import load_study
-from jaxguide.study.rundir import RunDir, load_run
+from jaxguide.study.rundir import RunDir, atomic_write_bytes, load_run
 from jaxguide.study.runner import run_plan
 from jaxguide.study.spec import Study
 from jaxguide.study.table import expand, needs_random_inputs, unit_samples
@@ -289,16 +290,24 @@ def run_sensitivity(study_path, out, method: str = "sobol", samples: int | None 
     raw = sensitivity_raw(base, method, samples, grid_inputs)
     raw.setdefault("name", base.name)
     study = load_study(raw)
-    df = run_plan(expand(study), out=out, **run_kw)
+    plan = expand(study)
+    check_bootstrap("--bootstrap", n_boot, study.samples)     # before anything is written
+    df = run_plan(plan, out=out, **run_kw)
     table = indices_table(study, df, n_boot, confidence)
-    write_indices(out, table)
+    rd = RunDir(out)
+    rd.lock()       # run_plan has let go of it: hold it again while the indices are written
+    try:
+        write_indices(out, table)
+    finally:
+        rd.unlock()
     return table
 
 
 def write_indices(out, table: pd.DataFrame) -> list[Path]:
     """``indices.csv`` and one bar chart per output (:func:`bar_chart`)."""
     out = Path(out)
-    table.to_csv(out / INDICES_FILE, index=False, float_format="%.6g", na_rep="NaN")
+    text = table.to_csv(index=False, float_format="%.6g", na_rep="NaN")
+    atomic_write_bytes(out / INDICES_FILE, text.encode())
     paths = [out / INDICES_FILE]
     for name, sub in table.groupby("output", sort=False):
         fig = bar_chart(sub, str(name))
@@ -340,6 +349,27 @@ def is_sensitivity_run(run_dir) -> bool:
         return RunDir(run_dir).read_study().get("sampler") in DESIGNS
     except InputError:
         return False
+
+
+def read_indices(path) -> pd.DataFrame:
+    """``indices.csv`` as :func:`write_indices` wrote it; a damaged, half-written or foreign
+    file is an InputError naming it."""
+    path = Path(path)
+    redo = f"re-run 'jaxguide sensitivity' with --resume on {str(path.parent)!r} to rewrite it"
+    try:
+        if not path.read_bytes().endswith(b"\n"):       # to_csv ends every row with one
+            raise ValueError("truncated: its last row is incomplete")
+        table = pd.read_csv(path, keep_default_na=False, na_values=["NaN"])
+    except (OSError, ValueError) as exc:      # pandas' EmptyDataError, ParserError too
+        raise InputError(f"RUN_DIR: {path} is damaged ({exc}); {redo}") from None
+    cols = SOBOL_COLUMNS if "ST" in table else MORRIS_COLUMNS
+    missing = [c for c in (*cols, "note") if c not in table.columns]
+    bad = [c for c in cols[2:] if c in table and not pd.api.types.is_numeric_dtype(table[c])]
+    if missing or bad or not set(table["output"]) <= set(OUTPUTS):
+        what = (f"no column {missing[0]!r}" if missing else f"column {bad[0]!r} is not numeric"
+                if bad else "an unknown output")
+        raise InputError(f"RUN_DIR: {path} is damaged ({what}); {redo}")
+    return table
 
 
 def load_indices(run_dir, n_boot: int = DEFAULT_BOOTSTRAP) -> pd.DataFrame:

@@ -7,7 +7,8 @@ inside those functions, so building the parser (jaxguide --help, argparse
 errors) does not import JAX; each command checks its values (jaxguide.cli.args)
 before it imports the library, so a bad value does not import JAX either.
 Invalid input (InputError, JAX-free in jaxguide.sim.errors, or an argparse
-error: Parser) prints one line and exits with 2.
+error: Parser) prints one line and exits with 2; a full disk (DiskFullError) one
+line naming the file being written, exit status 1.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import sys
 import warnings
 
 from jaxguide import __version__
-from jaxguide.sim.errors import GuaranteeWarning, InputError
+from jaxguide.sim.errors import DiskFullError, GuaranteeWarning, InputError, is_disk_full
 
 COMMAND_MODULES = ("jaxguide.cli.simulate", "jaxguide.cli.reproduce", "jaxguide.cli.sweep",
                    "jaxguide.cli.rerun", "jaxguide.cli.report", "jaxguide.cli.bench",
@@ -156,6 +157,15 @@ def main(argv=None) -> int:
         msg = " ".join(str(exc).splitlines())   # one line, whatever a library message held
         print(f"jaxguide: error: {msg}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+        # the run directory's writers name their file (DiskFullError); any other writer: its
+        # filename if it has one
+        msg = str(exc) if isinstance(exc, DiskFullError) else str(DiskFullError(
+            exc.filename or "the output"))
+        print(f"jaxguide: error: {msg}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

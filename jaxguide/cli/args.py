@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from pathlib import Path
 
 from jaxguide.model import names
@@ -86,28 +87,82 @@ def check_devices(flag: str, value: int | None) -> int | None:
     return check_int(flag, value, 1, os.cpu_count() or 1)
 
 
-def check_out(flag: str, path) -> Path:
+#: files that make a directory a run directory of jaxguide (a sweep's, a map's, a sensitivity
+#: run's meta.json; a certification's certify.json): no other output goes inside one
+RUN_DIR_MARKERS = ("meta.json", "certify.json")
+_WRITABLE = "a new or existing writable directory"
+
+
+def _is_run_dir(d: Path) -> bool:
+    return any((d / name).is_file() for name in RUN_DIR_MARKERS)
+
+
+def _broken_link(flag: str, p: Path) -> None:
+    if p.is_symlink() and not p.exists():
+        raise input_error(f"{flag}: {str(p)!r} is a dangling symbolic link or a symlink loop; "
+                          f"allowed: {_WRITABLE}")
+
+
+def _check_not_inside_run(flag: str, p: Path, reads: Path | None) -> None:
+    """Refuse ``p`` inside a run directory (below one holding :data:`RUN_DIR_MARKERS`): it would
+    write into that run's files.  ``reads``: the run directory the command reads, whose direct
+    new subdirectory (a report's default ``RUN_DIR/report``) is allowed."""
+    real = Path(os.path.realpath(p))
+    if reads is not None and real == Path(os.path.realpath(reads)):
+        raise input_error(f"{flag}: {str(p)!r} is the run directory this command reads; "
+                          "allowed: a directory outside it (or a new RUN_DIR/NAME)")
+    for up in real.parents:
+        if not _is_run_dir(up):
+            continue
+        own = (reads is not None and up == Path(os.path.realpath(reads)) and real.parent == up
+               and real.name not in ("chunks", "batches"))
+        if not own:
+            raise input_error(f"{flag}: {str(p)!r} is inside the run directory {str(up)!r}; "
+                              "allowed: a directory outside any run directory")
+        return
+
+
+def check_out(flag: str, path, renamed: bool = False, reads=None) -> Path:
     """An output directory that can be created or written, checked before any computation.
 
     Nothing is created here: an existing path must be a writable directory; a
-    new one needs its nearest existing parent to be a writable directory.
+    new one needs its nearest existing parent to be a writable directory.  Refused too: an
+    empty name, a dangling symlink or symlink loop on the way, a path inside a run directory
+    (:func:`_check_not_inside_run`).  ``renamed``: the command creates the directory under a
+    temporary sibling name and renames it into place (a run directory), so unless it exists
+    and is not empty its parent must be writable.
     """
+    if not str(path).strip():
+        raise input_error(f"{flag}: an empty name; allowed: {_WRITABLE}")
     p = Path(path)
+    _broken_link(flag, p)
     if p.exists() and not p.is_dir():
-        raise input_error(f"{flag}: {str(p)!r} exists and is not a directory; allowed: a new "
-                          "or existing writable directory")
+        raise input_error(f"{flag}: {str(p)!r} exists and is not a directory; allowed: {_WRITABLE}")
     probe = p
     while not probe.exists():
+        _broken_link(flag, probe)
         if probe.parent == probe:
             break
         probe = probe.parent
     if not probe.is_dir():
         raise input_error(f"{flag}: {str(probe)!r} is not a directory, so {str(p)!r} cannot be "
-                          "created; allowed: a new or existing writable directory")
+                          f"created; allowed: {_WRITABLE}")
     if not os.access(probe, os.W_OK | os.X_OK):
-        raise input_error(f"{flag}: {str(probe)!r} is not writable; allowed: a new or existing "
-                          "writable directory")
+        raise input_error(f"{flag}: {str(probe)!r} is not writable; allowed: {_WRITABLE}")
+    if renamed and probe == p and not any(p.iterdir()):
+        parent = Path(os.path.realpath(p)).parent
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise input_error(f"{flag}: {str(parent)!r} is not writable and the run directory is "
+                              f"created beside {str(p)!r} under a temporary name; allowed: "
+                              "a directory whose parent is writable")
+    _check_not_inside_run(flag, p, reads)
     return p
+
+
+def check_run_out(flag: str, path, reads=None) -> Path:
+    """:func:`check_out` of a command that writes a run directory (sweep, map, certify,
+    sensitivity): created under a temporary name and renamed into place."""
+    return check_out(flag, path, renamed=True, reads=reads)
 
 
 def check_file(flag: str, path) -> Path:
@@ -240,11 +295,26 @@ def add_chunk_options(p: argparse.ArgumentParser, chunk_default: str, scheduler:
                             "(pip install 'jaxguide[dask]')")
 
 
+# tcp://HOST:PORT (the scheme optional, as Dask allows; an IPv6 host in brackets)
+_ADDRESS = re.compile(r"(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+)"
+                      r":(?P<port>\d{1,5})")
+
+
+def check_scheduler(flag: str, address: str | None) -> str | None:
+    """A Dask scheduler address ``tcp://HOST:PORT`` (port 1 ... 65535), not connected to here."""
+    m = _ADDRESS.fullmatch(address.strip()) if address is not None else None
+    if address is not None and (m is None or not 1 <= int(m["port"]) <= 65535):
+        raise input_error(f"{flag}: {address!r} is not a scheduler address; allowed: "
+                          "tcp://HOST:PORT (tls://, ucx://, ws:// also), port 1 ... 65535")
+    return address
+
+
 def check_chunk_options(args) -> None:
     """The values of :func:`add_chunk_options`' options."""
     if args.chunk is not None:
         check_min("--chunk", args.chunk)
     check_devices("--devices", args.devices)
+    check_scheduler("--scheduler", getattr(args, "scheduler", None))
 
 
 def paper_tf(tf: float | None) -> float:

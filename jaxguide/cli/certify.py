@@ -14,10 +14,13 @@ certify STUDY.toml (--cell N | --set K1=V,K2=V) --target-p P --confidence C --ou
 
 from __future__ import annotations
 
+import math
 import sys
 
+from jaxguide.analysis import sizes
 from jaxguide.cli import args as checks
 from jaxguide.cli.progress import configure_devices
+from jaxguide.sim.errors import check_engagements
 
 
 def parse_set(text: str) -> dict[str, float]:
@@ -28,10 +31,15 @@ def parse_set(text: str) -> dict[str, float]:
         try:
             if not sep or not name.strip():
                 raise ValueError
-            out[name.strip()] = float(value)
+            number = float(value)
+            if not math.isfinite(number):
+                raise ValueError
         except ValueError:
             raise checks.input_error(f"--set: {item!r} is not NAME=NUMBER; allowed: a comma-separated "
-                                     "list like K1=0.002,K2=40") from None
+                                     "list of finite numbers like K1=0.002,K2=40") from None
+        if name.strip() in out:
+            raise checks.input_error(f"--set: {name.strip()} is given twice; allowed: each name once")
+        out[name.strip()] = number
     return out
 
 
@@ -46,15 +54,17 @@ def cmd_certify(args) -> int:
     values = parse_set(args.set) if args.set is not None else None
     if args.cell is not None:
         checks.check_int("--cell", args.cell, 0)
-    checks.check_probability("--target-p", args.target_p)
+    sizes.check_target_p("--target-p", args.target_p)
     checks.check_probability("--confidence", args.confidence)
     checks.check_min("--max-samples", args.max_samples)
+    check_engagements("--max-samples", args.max_samples, "the budget")
     checks.check_min("--batch", args.batch)
+    check_engagements("--batch", args.batch, "a batch")
     if args.seed is not None:
         checks.check_seed("--seed", args.seed)
     checks.check_chunk_options(args)
     checks.check_study("STUDY", args.study)
-    checks.check_out("--out", args.out)
+    checks.check_run_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.analysis import certify  # lazy: keeps --help fast (imports JAX)
 

@@ -19,24 +19,30 @@ from __future__ import annotations
 
 import sys
 
+from jaxguide.analysis import sizes
 from jaxguide.cli import args as checks
 from jaxguide.cli.progress import configure_devices
 
 
 def _check(args) -> tuple[str, str]:
-    checks.check_file("STUDY", args.study)
-    checks.check_out("--out", args.out)
-    checks.check_number("--target-p", args.target_p, 0.0, 1.0)
-    checks.check_number("--confidence", args.confidence, 0.5, 1.0)
+    if not 0.5 < args.confidence < 1.0:
+        raise checks.out_of_range("--confidence", f"{args.confidence:g}", "0.5 < C < 1")
+    sizes.check_target_p("--target-p", args.target_p)
     for flag in ("coarse", "per_look", "looks"):
         checks.check_min(f"--{flag.replace('_', '-')}", getattr(args, flag))
     checks.check_int("--depth", args.depth, 0, 8)
     if args.budget is not None:
         checks.check_min("--budget", args.budget)
     checks.check_chunk_options(args)
+    sizes.check_map_sizes(args.coarse, args.depth, args.per_look, args.looks, args.dense,
+                          args.confidence, args.budget, args.chunk)
     names = tuple(s.strip() for s in args.axes.split(","))
     if len(names) != 2 or not all(names):
         raise checks.input_error(f"--axes: expected two grid axes like K1,K2, got {args.axes!r}")
+    if args.compare is not None:
+        checks.check_run_dir("--compare", args.compare)
+    checks.check_study("STUDY", args.study)
+    checks.check_run_out("--out", args.out)
     return names
 
 

@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+from jaxguide.analysis import sizes
 from jaxguide.cli import args as checks
 from jaxguide.model import names
+from jaxguide.sim.errors import check_engagements
 
 
 def cmd_report(args) -> int:
@@ -14,12 +16,17 @@ def cmd_report(args) -> int:
                                 ("--holdout-cells", args.holdout_cells, 1)):
         checks.check_int(flag, value, lowest)
     checks.check_probability("--confidence", args.confidence)
-    checks.check_probability("--target-p", args.target_p)
+    sizes.check_target_p("--target-p", args.target_p)
+    check_engagements("--holdout", args.holdout * args.holdout_cells,
+                      f"{args.holdout} samples x {args.holdout_cells} cells (--holdout-cells)")
+    for flag, value in (("--worst", args.worst), ("--conv-samples", args.conv_samples)):
+        check_engagements(flag, value, "re-simulated engagements")
     if args.conv_tol is not None:
         checks.check_number("--conv-tol", args.conv_tol, 0)
     if args.holdout_seed is not None:
         checks.check_seed("--holdout-seed", args.holdout_seed)
-    checks.check_out("--out", args.out if args.out is not None else run_dir / "report")
+    checks.check_out("--out", args.out if args.out is not None else run_dir / "report",
+                     reads=run_dir)
     from jaxguide.analysis import report, report_plots  # lazy: keeps --help and argument errors fast
 
     summary = report.build_report(

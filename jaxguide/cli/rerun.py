@@ -16,7 +16,7 @@ from jaxguide.model import names
 def cmd_rerun(args) -> int:
     checks.check_run_dir("RUN_DIR", args.run_dir)
     checks.check_int("--id", args.id, 0)
-    checks.check_out("--out", args.out)
+    checks.check_out("--out", args.out, reads=args.run_dir)
     from jaxguide.analysis import rerun  # lazy: keeps --help fast (imports JAX)
 
     doc = rerun.rerun_sweep_engagement(args.run_dir, args.id, args.out, figures=not args.no_figures,

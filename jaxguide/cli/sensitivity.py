@@ -18,6 +18,7 @@ import sys
 
 from jaxguide.cli import args as checks
 from jaxguide.cli.progress import SweepBar, configure_devices
+from jaxguide.sim.errors import MAX_ENGAGEMENTS
 
 
 def _print_top(table) -> None:
@@ -35,11 +36,11 @@ def _print_top(table) -> None:
 def cmd_sensitivity(args) -> int:
     if args.samples is not None:
         checks.check_min("--samples", args.samples, 2)
-    checks.check_int("--bootstrap", args.bootstrap, 0)
+    checks.check_int("--bootstrap", args.bootstrap, 0, MAX_ENGAGEMENTS)
     checks.check_probability("--confidence", args.confidence)
     checks.check_chunk_options(args)
     checks.check_study("STUDY", args.study)
-    checks.check_out("--out", args.out)
+    checks.check_run_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.analysis import sensitivity  # lazy: keeps --help fast (imports JAX)
 

@@ -28,7 +28,7 @@ def cmd_sweep(args) -> int:
         checks.check_min("--samples", args.samples)
     checks.check_chunk_options(args)
     checks.check_study("STUDY", args.study)
-    checks.check_out("--out", args.out)
+    checks.check_run_out("--out", args.out)
     configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.study import rundir, runner  # lazy: keeps --help fast (imports JAX)
     from jaxguide.study.parse import load_study  # lazy: keeps --help fast

@@ -87,6 +87,46 @@ def check_memory(field: str, n_bytes: float, what: str, allowed: str) -> None:
                          f"{avail / 2**30:.3g} GiB of memory available; allowed: {allowed}")
 
 
+# Most engagements one command holds in memory at once, and what one takes while it is held:
+# its table row (0.8 KB, 101 columns of studies/default.toml) and its results row (0.9 KB,
+# 124 columns) held about three times (chunk frame, merge, summary): 3.5 KB, rounded up.
+# Every size a command computes (a study, a map round, a batch, a chunk, a hold-out, a
+# bootstrap) is checked against these before anything is allocated (check_engagements).
+MAX_ENGAGEMENTS = 50_000_000
+BYTES_PER_ENGAGEMENT = 4096
+
+
+def check_engagements(field: str, n: int, what: str, hint: str = "") -> int:
+    """Refuse ``n`` engagements (``what``, e.g. "a batch of 500") above MAX_ENGAGEMENTS or
+    the available memory (:data:`BYTES_PER_ENGAGEMENT` each); ``hint`` ends the allowed part."""
+    if n > MAX_ENGAGEMENTS:
+        raise InputError(f"{field}: {what} = {n} engagements is too many; allowed: "
+                         f"<= {MAX_ENGAGEMENTS} engagements{hint}")
+    check_memory(field, n * BYTES_PER_ENGAGEMENT, f"{what} = {n} engagements",
+                 f"a size that fits in memory (about {BYTES_PER_ENGAGEMENT // 1024} KiB per "
+                 f"engagement){hint}")
+    return int(n)
+
+
+class DiskFullError(OSError):
+    """The disk (or quota) filled while writing ``filename``; the CLI prints one line."""
+
+    def __init__(self, filename):
+        super().__init__(f"no space left on device writing {filename}; free space and re-run "
+                         "with --resume")
+        self.filename = str(filename)
+
+
+#: errno values of a full disk or an exhausted quota
+DISK_FULL_ERRNOS = frozenset({28, 122})   # ENOSPC, EDQUOT
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` is an OSError of a full disk (pyarrow's carry the errno only in text)."""
+    return isinstance(exc, OSError) and (exc.errno in DISK_FULL_ERRNOS
+                                         or "No space left on device" in str(exc))
+
+
 def read_toml(path: Path) -> tuple[dict, str]:
     """A study file's parsed TOML and its text; InputError if unreadable, not UTF-8 or not TOML."""
     path = Path(path)

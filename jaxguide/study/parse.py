@@ -100,11 +100,8 @@ SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion")
 SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag")
 GRID_SPEC_KEYS = ("linspace", "logspace")
 DEFAULT_CHUNK = 256
-MAX_ENGAGEMENTS = 50_000_000
-# Memory one engagement takes while a study runs: its table row (0.8 KB, 101 columns of
-# studies/default.toml) and its results row (0.9 KB, 124 columns) held about three times
-# (chunk frame, merge, summary): 3.5 KB, rounded up.
-BYTES_PER_ENGAGEMENT = 4096
+# the limits every command's sizes are checked against (JAX-free, for the CLI's early checks)
+from jaxguide.sim.errors import BYTES_PER_ENGAGEMENT, MAX_ENGAGEMENTS  # noqa: E402
 
 
 # --------------------------------------------------------------------------- small parsers

@@ -29,6 +29,7 @@ with a :class:`RunDirWarning` saying so.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
 import hashlib
@@ -46,6 +47,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from jaxguide.sim import jsonio
+from jaxguide.sim.errors import DiskFullError, is_disk_full
 from jaxguide.sim.validation import InputError
 from jaxguide.study.parse import load_study
 from jaxguide.study.table import Plan
@@ -92,23 +94,39 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+@contextlib.contextmanager
+def _writing(path: Path, tmp: Path):
+    """Around the writing of ``tmp`` (to become ``path``): the temporary file is removed if the
+    writing fails, and a full disk becomes :class:`DiskFullError` naming ``path``."""
+    try:
+        yield
+    except BaseException as exc:
+        if not isinstance(exc, KeyboardInterrupt):     # a kill's leftovers: resume removes them
+            tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise DiskFullError(path) from None
+        raise
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``path`` through a temporary file and ``os.replace`` (never half written)."""
     tmp = _tmp_name(path)
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with _writing(path, tmp):
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
 
 
 def atomic_parquet(df: pd.DataFrame, path: Path) -> None:
     """``df`` (no index) as Parquet at ``path``, atomically."""
     tmp = _tmp_name(path)
-    df.to_parquet(tmp, index=False)
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with _writing(path, tmp):
+        df.to_parquet(tmp, index=False)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
 
 
 def write_json(path: Path, obj: dict) -> None:
@@ -220,10 +238,10 @@ class RunDir:
                                     "rows": len(ids), "sha256": file_sha256(self.chunk(j))})
 
     def remove_temporaries(self) -> None:
-        """Delete the temporary files in ``chunks/`` whose writer process is gone."""
-        for stale in self.chunks.glob(".*.tmp-*"):
-            if _writer_gone(stale):
-                stale.unlink(missing_ok=True)
+        """Delete the temporary files (and directories) in the directory and in ``chunks/``
+        whose writer process is gone: a killed write's, or a full disk's."""
+        remove_stale(self.path)
+        remove_stale(self.chunks)
 
     def write_chunk(self, j: int, df: pd.DataFrame) -> None:
         """The chunk file, then its record (a kill between them: the ids are checked)."""
@@ -333,26 +351,55 @@ def open_run_dir(rd: RunDir, plan: Plan, chunk: int | None, resume: bool) -> tup
     return size, {}
 
 
-def _create(rd: RunDir, plan: Plan, chunk: int) -> None:
-    """Build the directory under a temporary sibling name and rename it into place."""
-    parent = rd.path.absolute().parent
+def remove_stale(folder: Path) -> None:
+    """Delete the temporaries ``.NAME.tmp-PID`` in ``folder`` whose writer process is gone."""
+    for stale in Path(folder).glob(".*.tmp-*"):
+        if _writer_gone(stale):
+            if stale.is_dir() and not stale.is_symlink():
+                shutil.rmtree(stale, ignore_errors=True)
+            else:
+                stale.unlink(missing_ok=True)
+
+
+def create_dir(path: Path, fill) -> None:
+    """Create directory ``path`` in one step: ``fill(tmp)`` writes its first files into a
+    temporary sibling ``.NAME.tmp-PID``, which is then renamed into place (replacing an empty
+    directory).  A kill leaves no ``path`` (the next creation removes the dead one's
+    temporary); a full disk leaves nothing."""
+    path = Path(path)
+    parent = path.absolute().parent
     parent.mkdir(parents=True, exist_ok=True)
-    for stale in parent.glob(f".{rd.path.name}.tmp-*"):     # a killed creation's leftovers
+    for stale in parent.glob(f".{path.name}.tmp-*"):     # a killed creation's leftovers
         if _writer_gone(stale):
             shutil.rmtree(stale, ignore_errors=True)
-    tmp = parent / f".{rd.path.name}.tmp-{os.getpid()}"
+    tmp = parent / f".{path.name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / "chunks").mkdir(parents=True)
-    atomic_write_bytes(tmp / "study.toml", study_text(plan.study).encode())
-    write_json(tmp / "meta.json", {"status": "created", "fingerprint": plan.study.fingerprint(),
-                                   "chunk": int(chunk), "n_engagements": len(plan.table),
-                                   "x64": x64_enabled()})
     try:
-        os.rename(tmp, rd.path)       # replaces an empty directory in one step
+        tmp.mkdir()
+        fill(tmp)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if is_disk_full(exc):
+            raise DiskFullError(exc.filename or tmp) from None
+        raise
+    try:
+        os.rename(tmp, path)       # replaces an empty directory in one step
     except OSError:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise InputError(f"--out: {str(rd.path)!r} was filled by another process while this "
-                         "sweep was being created; choose another directory") from None
+        raise InputError(f"--out: {str(path)!r} was filled by another process while this "
+                         "run was being created; choose another directory") from None
+
+
+def _create(rd: RunDir, plan: Plan, chunk: int) -> None:
+    """The sweep's directory: ``chunks/``, ``study.toml`` and a ``meta.json`` "created"."""
+    def fill(tmp: Path) -> None:
+        (tmp / "chunks").mkdir()
+        atomic_write_bytes(tmp / "study.toml", study_text(plan.study).encode())
+        write_json(tmp / "meta.json", {"status": "created", "fingerprint": plan.study.fingerprint(),
+                                       "chunk": int(chunk), "n_engagements": len(plan.table),
+                                       "x64": x64_enabled()})
+
+    create_dir(rd.path, fill)
 
 
 # --------------------------------------------------------------------------- reading a finished run
