@@ -1,10 +1,12 @@
 """Bad input on every command: exit 2, one line on stderr naming the flag or key, no
-traceback, nothing on disk changed and nothing compiled (issue 11, deliverable 5).
+traceback, nothing on disk changed and nothing compiled (issue 11, deliverable 5; issue 29
+for map, certify, sensitivity and the files of their directories).
 
 The commands run in-process (jaxguide.cli.main) against one small tree: a valid
-study, a finished 4-engagement sweep and damaged copies of it, a file where a
-directory is expected, a study that is not UTF-8, a file that is not an .npz.
-Every case hashes the whole tree before and after.
+study, a finished 4-engagement sweep and damaged copies of it, a finished map,
+certification and sensitivity run and damaged copies of their files, a file where a
+directory is expected, a symlink loop and a dangling symlink, a study that is not UTF-8,
+a file that is not an .npz.  Every case hashes the whole tree before and after.
 """
 
 from __future__ import annotations
@@ -51,6 +53,45 @@ STUDIES = {
 }
 
 
+# two grid axes and a dispersion: a study that map, certify and sensitivity all take
+MAP_STUDY = {"seed": 3, "samples": 2, "sim": {"tf": 0.05, "dt": 0.01},
+             "base": {"scenario": "MT", "plant": "kinematic"},
+             "grid": {"K1": [0.002, 0.011], "K2": [10.0, 20.0]},
+             "dispersion": {"r0": {"dist": "uniform", "low": 16.0, "high": 18.0}}}
+
+
+def _truncate(path: Path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _analysis_runs(base: Path) -> None:
+    """A finished map, certification and sensitivity run in the tree, and damaged copies."""
+    study = str(base / "map_study.toml")
+    for argv in (["map", study, "--axes", "K1,K2", "--target-p", "0.5", "--coarse", "2",
+                  "--depth", "0", "--per-look", "2", "--looks", "1", "--out", str(base / "map")],
+                 ["certify", study, "--cell", "0", "--target-p", "0.5", "--batch", "4",
+                  "--max-samples", "4", "--out", str(base / "cert")],
+                 ["sensitivity", study, "--samples", "2", "--bootstrap", "4",
+                  "--out", str(base / "sens")]):
+        assert cli.main(argv) == 0
+    for name in ("bad_mapjson", "bad_cells", "keyless_map"):
+        shutil.copytree(base / "map", base / name)
+    _truncate(base / "bad_mapjson" / "map.json")
+    _truncate(base / "bad_cells" / "cells.parquet")
+    info = json.loads((base / "map" / "map.json").read_text())
+    del info["verdicts"]
+    (base / "keyless_map" / "map.json").write_text(json.dumps(info))
+    for name in ("bad_indices", "garbage_indices", "empty_indices", "columnless_indices"):
+        shutil.copytree(base / "sens", base / name)
+    _truncate(base / "bad_indices" / "indices.csv")
+    (base / "garbage_indices" / "indices.csv").write_bytes(b'a,"b\n\x00\xff,,"\n1,2,3,4\n')
+    (base / "empty_indices" / "indices.csv").write_bytes(b"")
+    (base / "columnless_indices" / "indices.csv").write_text("x,y\n1,2\n")
+    shutil.copytree(base / "cert", base / "bad_cert")
+    (base / "bad_cert" / "certify.json").write_text("{not json")
+
+
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory) -> Path:
     base = tmp_path_factory.mktemp("bad")
@@ -58,7 +99,10 @@ def tree(tmp_path_factory) -> Path:
     for name, raw in STUDIES.items():
         (base / f"{name}.toml").write_text(toml_io.dumps_toml(raw))
     (base / "latin1.toml").write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    (base / "map_study.toml").write_text(toml_io.dumps_toml(MAP_STUDY))
     (base / "file.txt").write_text("a file, not a directory\n")
+    os.symlink("loop", base / "loop")
+    os.symlink(base / "nowhere", base / "dangling")
     (base / "garbage.npz").write_bytes(b"not an npz")
     run = base / "run"
     with warnings.catch_warnings():
@@ -77,6 +121,9 @@ def tree(tmp_path_factory) -> Path:
     chunks = base / "bad_chunk" / "chunks"
     shutil.copy(chunks / "chunk_000000.parquet", chunks / "chunk_000001.parquet")
     (base / "bad_chunk" / "results.parquet").unlink()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _analysis_runs(base)
     return base
 
 
@@ -171,10 +218,133 @@ CASES = [
 ]
 
 
+_MAP = ["map", "{T}/map_study.toml", "--axes", "K1,K2", "--target-p", "0.1"]
+_CERT = ["certify", "{T}/map_study.toml", "--target-p", "0.1"]
+_SENS = ["sensitivity", "{T}/map_study.toml"]
+
+CASES += [
+    # map: sizes (each from the memory estimate, before JAX)
+    ([*_MAP, "--coarse", "100000", "--out", "{T}/o"], "--coarse"),
+    ([*_MAP, "--coarse", "2000", "--per-look", "16", "--out", "{T}/o"], "--coarse"),
+    ([*_MAP, "--per-look", "1000000000", "--out", "{T}/o"], "--per-look"),
+    ([*_MAP, "--looks", str(10**19), "--out", "{T}/o"], "--looks"),
+    ([*_MAP, "--looks", "1000", "--confidence", "0.99999999999999", "--out", "{T}/o"], "--looks"),
+    ([*_MAP, "--chunk", "100000000", "--out", "{T}/o"], "--chunk"),
+    ([*_MAP, "--depth", "8", "--out", "{T}/o"], "--budget"),
+    ([*_MAP, "--depth", "9", "--out", "{T}/o"], "--depth"),
+    ([*_MAP, "--budget", "0", "--out", "{T}/o"], "--budget"),
+    ([*_MAP, "--budget", "1", "--out", "{T}/o"], "--budget"),
+    ([*_MAP, "--chunk", "0", "--out", "{T}/o"], "--chunk"),
+    ([*_MAP, "--devices", "99", "--out", "{T}/o"], "--devices"),
+    # map: other options and keys
+    ([*_MAP, "--scheduler", "not a url", "--out", "{T}/o"], "--scheduler"),
+    ([*_MAP, "--scheduler", "tcp://host:99999", "--out", "{T}/o"], "--scheduler"),
+    (["map", "{T}/map_study.toml", "--axes", "K1,K2", "--target-p", "1e-320", "--out", "{T}/o"],
+     "--target-p"),
+    (["map", "{T}/map_study.toml", "--axes", "K1,K2", "--target-p", "nan", "--out", "{T}/o"],
+     "--target-p"),
+    ([*_MAP, "--confidence", "1", "--out", "{T}/o"], "--confidence"),
+    (["map", "{T}/map_study.toml", "--axes", "K1", "--target-p", "0.1", "--out", "{T}/o"], "--axes"),
+    (["map", "{T}/map_study.toml", "--axes", "K1,K3", "--target-p", "0.1", "--out", "{T}/o"],
+     "--axes"),
+    (["map", "{T}/study.toml", "--axes", "K1,K2", "--target-p", "0.1", "--out", "{T}/o"], "--axes"),
+    ([*_MAP, "--compare", "{T}/missing", "--out", "{T}/o"], "--compare"),
+    (["map", "{T}/tf_huge.toml", "--axes", "K1,K2", "--target-p", "0.1", "--out", "{T}/o"],
+     "sim.tf"),
+    (["map", "{T}/latin1.toml", "--axes", "K1,K2", "--target-p", "0.1", "--out", "{T}/o"], "UTF-8"),
+    # map: --out
+    ([*_MAP, "--out", "{T}/loop"], "symlink loop"),
+    ([*_MAP, "--out", "{T}/dangling"], "dangling"),
+    ([*_MAP, "--out", "{T}/loop/sub"], "--out"),
+    ([*_MAP, "--out", "{T}/map/chunks/new"], "inside the run directory"),
+    ([*_MAP, "--out", "{T}/run/new"], "inside the run directory"),
+    ([*_MAP, "--out", "{T}/file.txt"], "--out"),
+    ([*_MAP, "--out", ""], "empty"),
+    ([*_MAP, "--coarse", "2", "--depth", "0", "--per-look", "2", "--looks", "1",
+      "--out", "{T}/map"], "--resume"),
+    ([*_MAP, "--out", "{T}/map", "--resume"], "different study or map settings"),
+    ([*_MAP, "--out", "{T}/run", "--resume"], "different study or map settings"),
+    ([*_MAP, "--out", "{T}/sens"], "--resume"),
+    # certify
+    ([*_CERT, "--set", "K1=0.002,K1=0.011,K2=40", "--out", "{T}/o"], "given twice"),
+    ([*_CERT, "--set", "K1=nan,K2=40", "--out", "{T}/o"], "--set"),
+    ([*_CERT, "--set", "K1", "--out", "{T}/o"], "--set"),
+    ([*_CERT, "--set", "K2=40", "--out", "{T}/o"], "grid axis K1"),
+    ([*_CERT, "--cell", "0", "--set", "K1=0.002,K2=40", "--out", "{T}/o"], "--cell / --set"),
+    ([*_CERT, "--out", "{T}/o"], "--cell / --set"),
+    ([*_CERT, "--cell", "99", "--out", "{T}/o"], "--cell"),
+    ([*_CERT, "--cell", "-1", "--out", "{T}/o"], "--cell"),
+    (["certify", "{T}/map_study.toml", "--cell", "0", "--target-p", "1e-320", "--out", "{T}/o"],
+     "--target-p"),
+    ([*_CERT, "--cell", "0", "--confidence", "1", "--out", "{T}/o"], "--confidence"),
+    ([*_CERT, "--cell", "0", "--batch", "1000000000", "--out", "{T}/o"], "--batch"),
+    ([*_CERT, "--cell", "0", "--batch", "0", "--out", "{T}/o"], "--batch"),
+    ([*_CERT, "--cell", "0", "--max-samples", str(10**12), "--out", "{T}/o"], "--max-samples"),
+    ([*_CERT, "--cell", "0", "--seed", "-1", "--out", "{T}/o"], "--seed"),
+    ([*_CERT, "--cell", "0", "--chunk", "0", "--out", "{T}/o"], "--chunk"),
+    ([*_CERT, "--cell", "0", "--out", "{T}/cert/batches"], "inside the run directory"),
+    ([*_CERT, "--cell", "0", "--out", "{T}/cert/batches/batch_0000/new"], "inside the run directory"),
+    ([*_CERT, "--cell", "0", "--out", "{T}/loop"], "symlink loop"),
+    ([*_CERT, "--cell", "0", "--out", "{T}/dangling"], "dangling"),
+    ([*_CERT, "--cell", "0", "--out", "{T}/cert"], "--resume"),
+    (["certify", "{T}/map_study.toml", "--cell", "0", "--target-p", "0.5", "--batch", "5",
+      "--out", "{T}/cert", "--resume"], "batch differ"),
+    ([*_CERT, "--cell", "0", "--out", "{T}/bad_cert", "--resume"], "certify.json"),
+    (["certify", "{T}/tf_huge.toml", "--cell", "0", "--target-p", "0.1", "--out", "{T}/o"],
+     "sim.tf"),
+    # sensitivity
+    ([*_SENS, "--bootstrap", "1000000000", "--out", "{T}/o"], "--bootstrap"),
+    ([*_SENS, "--bootstrap", "-1", "--out", "{T}/o"], "--bootstrap"),
+    ([*_SENS, "--samples", "1", "--out", "{T}/o"], "--samples"),
+    ([*_SENS, "--samples", "100000000", "--out", "{T}/o"], "--samples"),
+    ([*_SENS, "--confidence", "0", "--out", "{T}/o"], "--confidence"),
+    ([*_SENS, "--scheduler", "not a url", "--out", "{T}/o"], "--scheduler"),
+    ([*_SENS, "--chunk", "0", "--out", "{T}/o"], "--chunk"),
+    ([*_SENS, "--out", "{T}/sens"], "--resume"),
+    ([*_SENS, "--out", "{T}/sens/chunks/x"], "inside the run directory"),
+    ([*_SENS, "--out", "{T}/loop"], "symlink loop"),
+    (["sensitivity", "{T}/study.toml", "--out", "{T}/o"], "dispersion"),
+    # sweep: the cases the issue adds
+    (["sweep", "{T}/study.toml", "--out", "{T}/o", "--scheduler", "not a url"], "--scheduler"),
+    (["sweep", "{T}/study.toml", "--out", "{T}/loop"], "symlink loop"),
+    (["sweep", "{T}/study.toml", "--out", "{T}/dangling"], "dangling"),
+    (["sweep", "{T}/study.toml", "--out", "{T}/map/chunks/new"], "inside the run directory"),
+    (["sweep", "{T}/study.toml", "--out", ""], "empty"),
+    # report of the new commands' directories, and of their damaged files
+    (["report", "{T}/map", "--target-p", "1e-320", "--out", "{T}/o"], "--target-p"),
+    (["report", "{T}/cert", "--out", "{T}/o"], "results.parquet"),
+    (["report", "{T}/map", "--holdout", str(10**12), "--out", "{T}/o"], "--holdout"),
+    (["report", "{T}/map", "--worst", str(10**12), "--out", "{T}/o"], "--worst"),
+    (["report", "{T}/map", "--conv-samples", str(10**12), "--out", "{T}/o"], "--conv-samples"),
+    (["report", "{T}/map", "--out", ""], "empty"),
+    (["report", "{T}/map", "--out", "{T}/map"], "reads"),
+    (["report", "{T}/map", "--out", "{T}/map/chunks"], "inside the run directory"),
+    (["report", "{T}/map", "--out", "{T}/sens/report"], "inside the run directory"),
+    (["report", "{T}/map", "--out", "{T}/loop"], "symlink loop"),
+    (["report", "{T}/bad_mapjson", "--out", "{T}/o"], "map.json"),
+    (["report", "{T}/keyless_map", "--out", "{T}/o"], "map.json"),
+    (["report", "{T}/bad_cells", "--out", "{T}/o"], "cells.parquet"),
+    (["report", "{T}/bad_indices", "--out", "{T}/o"], "indices.csv"),
+    (["report", "{T}/garbage_indices", "--out", "{T}/o"], "indices.csv"),
+    (["report", "{T}/empty_indices", "--out", "{T}/o"], "indices.csv"),
+    (["report", "{T}/columnless_indices", "--out", "{T}/o"], "indices.csv"),
+    (["rerun", "{T}/map", "--id", "0", "--out", "{T}/map/chunks"], "inside the run directory"),
+]
+
+
 def test_the_table_is_large_and_covers_every_command():
-    assert len(CASES) >= 40
+    assert len(CASES) >= 140
     assert {a[0] for a, _ in CASES} == {"simulate", "reproduce", "sweep", "rerun", "report",
-                                        "bench", "falsify"}
+                                        "bench", "falsify", "map", "certify", "sensitivity"}
+
+
+def test_every_file_the_new_readers_take_has_a_damaged_case(tree):
+    damaged = {"bad_mapjson": "map/map.json", "bad_cells": "map/cells.parquet",
+               "bad_indices": "sens/indices.csv", "bad_cert": "cert/certify.json"}
+    for copy, original in damaged.items():
+        name = Path(original).name
+        assert (tree / copy / name).read_bytes() != (tree / original).read_bytes()
+        assert any(f"{{T}}/{copy}" in a for argv, _ in CASES for a in argv)
 
 
 @pytest.fixture(scope="module")

@@ -332,34 +332,36 @@ def _read_request(path: Path) -> dict:
     return stored
 
 
-def _open(out: Path, request: dict, resume: bool) -> RunDir:
-    """Create ``out`` holding the request (:func:`jaxguide.study.rundir.create_dir`: in one
-    step) or check that a resumed one asked the same; returns it locked (the caller unlocks
-    it), its dead writers' temporary files removed."""
+def _check_request(out: Path, request: dict, resume: bool) -> None:
+    """Refuse ``out`` if it holds a certification and ``resume`` is off, or one that asked
+    something else (nothing is written)."""
     path = out / REQUEST_FILE
-
-    def check(resuming: bool) -> None:
-        if not path.exists():
-            return
-        if not resuming:
-            raise InputError(f"--out: {str(out)!r} already holds a certification; pass --resume "
-                             "to continue it, or choose another directory")
-        stored = _read_request(path)
-        diff = [k for k in request if k != "max_samples" and stored.get(k) != request[k]]
-        if diff:
-            raise InputError(f"--resume: {', '.join(diff)} differ from the certification in "
-                             f"{str(out)!r}; use a new --out directory")
-
-    check(resume)
     if not path.exists():
         if out.exists() and any(out.iterdir()):
             raise InputError(f"--out: {str(out)!r} exists and is not a certification directory; "
                              "choose a new or empty directory")
+        return
+    if not resume:
+        raise InputError(f"--out: {str(out)!r} already holds a certification; pass --resume "
+                         "to continue it, or choose another directory")
+    stored = _read_request(path)
+    diff = [k for k in request if k != "max_samples" and stored.get(k) != request[k]]
+    if diff:
+        raise InputError(f"--resume: {', '.join(diff)} differ from the certification in "
+                         f"{str(out)!r}; use a new --out directory")
+
+
+def _open(out: Path, request: dict, resume: bool) -> RunDir:
+    """Create ``out`` holding the request (:func:`jaxguide.study.rundir.create_dir`: in one
+    step) or check that a resumed one asked the same; returns it locked (the caller unlocks
+    it), its dead writers' temporary files removed."""
+    _check_request(out, request, resume)
+    if not (out / REQUEST_FILE).exists():
         create_dir(out, lambda tmp: write_json(tmp / REQUEST_FILE, request))
     rd = RunDir(out)
     rd.lock()
     try:
-        check(True)     # again under the lock (also: this creation's own request)
+        _check_request(out, request, True)     # again under the lock
     except InputError:
         rd.unlock()
         raise
@@ -396,6 +398,7 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     def batch_raw(b: int) -> dict:
         return {**raw, "samples": int(batch), "seed": batch_seed(seed, b)}
 
+    _check_request(out, request, resume)      # the cheap refusals first
     expand(load_study(batch_raw(0)))          # the batches' values checked, nothing written
     rd = _open(out, request, resume)
     try:

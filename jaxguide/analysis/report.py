@@ -16,6 +16,8 @@ from tqdm import tqdm
 from jaxguide.analysis import report_map, report_render, report_sensitivity
 from jaxguide.analysis.document import FigureFiles
 from jaxguide.analysis.report_summary import compute_summary
+from jaxguide.analysis.safemap_run import is_map_dir, load_map
+from jaxguide.analysis.sensitivity import INDICES_FILE, is_sensitivity_run, read_indices
 from jaxguide.sim import jsonio
 from jaxguide.study.rundir import load_run
 
@@ -37,6 +39,7 @@ def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: 
     say = progress or (lambda *_: None)
     t_start = time.perf_counter()
     run = load_run(run_dir)
+    check_files(run.dir)
     out = Path(out) if out is not None else run.dir / "report"
     out.mkdir(parents=True, exist_ok=True)
     with FigureFiles(out / "figures", fig_format, helpers=figure_helpers) as figures:
@@ -63,6 +66,16 @@ def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: 
     result["files"] = dict(html=str(htm), md=str(md), json=str(out / "summary.json"))
     getattr(progress, "done", say)(f"report: {htm}, {md}, {out / 'summary.json'}")
     return result
+
+
+def check_files(run_dir) -> None:
+    """Read the files of a map's or a sensitivity run's directory that the report uses, so a
+    damaged one is refused (InputError naming it) before anything is computed or written."""
+    if is_map_dir(run_dir):
+        load_map(run_dir)
+    indices = Path(run_dir) / INDICES_FILE
+    if indices.is_file() and is_sensitivity_run(run_dir):
+        read_indices(indices)
 
 
 class PhaseBars:

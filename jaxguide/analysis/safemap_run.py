@@ -312,8 +312,8 @@ def _first_round(rows: "_Rows", spec: sm.MapSpec) -> None:
     """Check the first round's parameters before anything is written (the refusal of a bad
     value leaves no directory); later rounds are checked as they come."""
     table = rows.round_table(rows.blocks(sm.initial_cells(spec)), 0)
-    validation.validate(params_from_table(table), rows.study.config(needs_random_inputs(table)),
-                        warn=False)
+    config = rows.study.config(needs_random_inputs(table))
+    validation.validate(params_from_table(table, host=True), config, warn=False)
 
 
 def _meta(study: Study, spec: sm.MapSpec, chunk: int, status: str) -> dict:
@@ -339,6 +339,7 @@ def run_map(study: Study, spec: sm.MapSpec, out, chunk: int | None = None, resum
         check_engagements("--chunk", chunk, "a chunk")
     chunk = int(chunk or 4 * spec.per_look)
     rows, rd = _Rows(study, spec), RunDir(out)
+    _check_open(rd, study, spec, chunk, resume)       # the cheap refusals first
     _first_round(rows, spec)
     stored = _open(rd, study, spec, chunk, resume)    # locks rd
     try:

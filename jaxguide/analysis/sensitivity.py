@@ -38,6 +38,7 @@ from jaxguide.analysis.cells import nonfinite_mask
 from jaxguide.analysis.plots import save_figure
 from jaxguide.analysis.sizes import check_bootstrap
 from jaxguide.model.metrics import failed
+from jaxguide.sim.errors import check_engagements
 from jaxguide.sim.validation import InputError
 from jaxguide.study.designs import DESIGNS, block_size, morris_delta
 from jaxguide.study.parse import load_study
@@ -272,6 +273,9 @@ def sensitivity_raw(study: Study, method: str, samples: int | None = None,
             if study.sampler in DESIGNS else study.samples
     if samples < 2:
         raise InputError(f"--samples: {samples} is out of range; allowed: >= 2")
+    cells = 1 if grid_inputs else study.n_cells
+    check_engagements("--samples", cells * int(samples) * block_size(sampler, d),
+                      f"{cells} cells x {samples} x {block_size(sampler, d)} (the design's block)")
     raw.update(sampler=sampler, samples=int(samples) * block_size(sampler, d))
     raw.pop("replicates", None)
     return raw
@@ -357,8 +361,9 @@ def read_indices(path) -> pd.DataFrame:
     path = Path(path)
     redo = f"re-run 'jaxguide sensitivity' with --resume on {str(path.parent)!r} to rewrite it"
     try:
-        if not path.read_bytes().endswith(b"\n"):       # to_csv ends every row with one
-            raise ValueError("truncated: its last row is incomplete")
+        data = path.read_bytes()
+        if not data.endswith(b"\n"):       # to_csv ends every row with one
+            raise ValueError("truncated: its last row is incomplete" if data else "empty")
         table = pd.read_csv(path, keep_default_na=False, na_values=["NaN"])
     except (OSError, ValueError) as exc:      # pandas' EmptyDataError, ParserError too
         raise InputError(f"RUN_DIR: {path} is damaged ({exc}); {redo}") from None
