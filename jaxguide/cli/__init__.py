@@ -157,14 +157,13 @@ def main(argv=None) -> int:
         msg = " ".join(str(exc).splitlines())   # one line, whatever a library message held
         print(f"jaxguide: error: {msg}", file=sys.stderr)
         return 2
-    except OSError as exc:
+    except DiskFullError as exc:       # raised by the run directory's writers, naming the file
+        print(f"jaxguide: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:              # any other writer's full disk: its file if it says
         if not is_disk_full(exc):
             raise
-        # the run directory's writers name their file (DiskFullError); any other writer: its
-        # filename if it has one
-        msg = str(exc) if isinstance(exc, DiskFullError) else str(DiskFullError(
-            exc.filename or "the output"))
-        print(f"jaxguide: error: {msg}", file=sys.stderr)
+        print(f"jaxguide: error: {DiskFullError(exc.filename or 'the output')}", file=sys.stderr)
         return 1
 
 

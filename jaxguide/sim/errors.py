@@ -108,7 +108,7 @@ def check_engagements(field: str, n: int, what: str, hint: str = "") -> int:
     return int(n)
 
 
-class DiskFullError(OSError):
+class DiskFullError(Exception):
     """The disk (or quota) filled while writing ``filename``; the CLI prints one line."""
 
     def __init__(self, filename):

@@ -377,7 +377,7 @@ def create_dir(path: Path, fill) -> None:
     try:
         tmp.mkdir()
         fill(tmp)
-    except OSError as exc:
+    except (OSError, DiskFullError) as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if is_disk_full(exc):
             raise DiskFullError(exc.filename or tmp) from None
