@@ -21,8 +21,9 @@ MIN_TARGET_P = 1e-12
 def check_target_p(field: str, p: float) -> float:
     """A target failure probability in [MIN_TARGET_P, 1)."""
     if not MIN_TARGET_P <= p < 1.0:     # NaN too
-        raise InputError(f"{field}: {p:g} is out of range; allowed: {MIN_TARGET_P:g} <= P < 1 "
-                         "(a smaller P needs more than 10^12 engagements to certify)")
+        raise InputError(f"{field}: {p:g} is out of range; allowed: {MIN_TARGET_P:g} <= "
+                         f"{field.lstrip('-')} < 1 (a smaller one needs more than 10^12 "
+                         "engagements to certify)")
     return float(p)
 
 

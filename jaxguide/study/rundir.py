@@ -18,13 +18,16 @@ Errors are :class:`~jaxguide.sim.validation.InputError` naming the file.
 
 Safety: a new directory is built under a temporary sibling name
 (``.DIR.tmp-PID``, with ``study.toml`` and a ``meta.json`` of status
-"created") and renamed into place in one step, so a kill leaves either no
-sweep or a resumable one.  A run holds an exclusive ``flock`` on ``DIR/.lock``
-(released by the kernel when the process dies); a second run on the same
-directory is refused naming the first's process id, and temporary chunk files
-are removed only when the process named in their name is gone.  On resume a
-chunk whose file does not match its record (checksum, ids) is recomputed
-with a :class:`RunDirWarning` saying so.
+"created") and renamed into place in one step (:func:`create_dir`, also the map's
+and the certification's), so a kill leaves either no sweep or a resumable one.
+A run holds an exclusive ``flock`` on ``DIR/.lock`` (released by the kernel when
+the process dies); a second run on the same directory is refused naming the
+first's process id, and temporary files (``.NAME.tmp-PID`` in ``DIR`` and
+``DIR/chunks``) are removed on resume only when the process named in their name
+is gone.  On resume a chunk whose file does not match its record (checksum, ids)
+is recomputed with a :class:`RunDirWarning` saying so.  A full disk while a file is
+written removes its temporary and raises
+:class:`~jaxguide.sim.errors.DiskFullError` naming the file.
 """
 
 from __future__ import annotations
@@ -100,9 +103,8 @@ def _writing(path: Path, tmp: Path):
     writing fails, and a full disk becomes :class:`DiskFullError` naming ``path``."""
     try:
         yield
-    except BaseException as exc:
-        if not isinstance(exc, KeyboardInterrupt):     # a kill's leftovers: resume removes them
-            tmp.unlink(missing_ok=True)
+    except BaseException as exc:      # (a kill -9's leftover: resume removes it)
+        tmp.unlink(missing_ok=True)
         if is_disk_full(exc):
             raise DiskFullError(path) from None
         raise
