@@ -294,9 +294,8 @@ def run_sensitivity(study_path, out, method: str = "sobol", samples: int | None 
     raw = sensitivity_raw(base, method, samples, grid_inputs)
     raw.setdefault("name", base.name)
     study = load_study(raw)
-    plan = expand(study)
-    check_bootstrap("--bootstrap", n_boot, study.samples)     # before anything is written
-    df = run_plan(plan, out=out, **run_kw)
+    check_bootstrap("--bootstrap", n_boot, study.samples)     # before anything is computed
+    df = run_plan(expand(study), out=out, **run_kw)
     table = indices_table(study, df, n_boot, confidence)
     rd = RunDir(out)
     rd.lock()       # run_plan has let go of it: hold it again while the indices are written

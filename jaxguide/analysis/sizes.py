@@ -54,7 +54,8 @@ def check_map_sizes(coarse: int, depth: int, per_look: int, looks: int, dense: b
     if budget is not None:
         check_engagements("--budget", min(budget, most), "the budget")
     else:
-        check_engagements("--depth", most, f"at most, depth {depth}", "; or give --budget N")
+        check_engagements("--depth", most, f"the most a map of depth {depth} can run",
+                          "; or give --budget N")
     if chunk is not None:     # a map pads every chunk to this size
         check_engagements("--chunk", chunk, "a chunk")
 

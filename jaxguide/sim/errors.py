@@ -10,6 +10,7 @@ an argument error costs milliseconds, not seconds.
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import tomllib
@@ -118,7 +119,7 @@ class DiskFullError(Exception):
 
 
 #: errno values of a full disk or an exhausted quota
-DISK_FULL_ERRNOS = frozenset({28, 122})   # ENOSPC, EDQUOT
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 
 
 def is_disk_full(exc: BaseException) -> bool:

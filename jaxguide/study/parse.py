@@ -84,7 +84,7 @@ from jaxguide.model import scenarios
 from jaxguide.model.names import INTEGRATORS, LAWS
 from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES
 from jaxguide.sim import validation
-from jaxguide.sim.errors import read_toml
+from jaxguide.sim.errors import BYTES_PER_ENGAGEMENT, MAX_ENGAGEMENTS, read_toml
 from jaxguide.sim.validation import InputError
 from jaxguide.study.designs import DESIGNS, check_design
 from jaxguide.study.dists import number, parse_dist
@@ -100,8 +100,6 @@ SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion")
 SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag")
 GRID_SPEC_KEYS = ("linspace", "logspace")
 DEFAULT_CHUNK = 256
-# the limits every command's sizes are checked against (JAX-free, for the CLI's early checks)
-from jaxguide.sim.errors import BYTES_PER_ENGAGEMENT, MAX_ENGAGEMENTS  # noqa: E402
 
 
 # --------------------------------------------------------------------------- small parsers

@@ -159,13 +159,14 @@ class RunDir:
 
     def read_meta(self, what: str = "--out") -> dict:
         """``meta.json`` as a dict holding :data:`META_KEYS` (``what`` prefixes the error)."""
+        redo = f"remove {str(self.path)!r} and run the command again"
         try:
             meta = json.loads(self.meta.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
-            raise InputError(f"{what}: cannot read {self.meta}: {exc}") from None
+            raise InputError(f"{what}: cannot read {self.meta}: {exc}; {redo}") from None
         if not isinstance(meta, dict):
             raise InputError(f"{what}: {self.meta} is damaged: a JSON {type(meta).__name__}, "
-                             "not an object")
+                             f"not an object; {redo}")
         for key, typ in META_KEYS.items():
             v = meta.get(key)
             ok = isinstance(v, typ) and (typ is bool or not isinstance(v, bool))
@@ -173,7 +174,7 @@ class RunDir:
                 raise InputError(f"{what}: {self.meta} is damaged: "
                                  + (f"no key {key!r}" if key not in meta else
                                     f"{key} = {v!r} is not a {typ.__name__}"
-                                    + (" >= 1" if typ is int else "")))
+                                    + (" >= 1" if typ is int else "")) + f"; {redo}")
         return meta
 
     def read_study(self, what: str = "RUN_DIR") -> dict:
@@ -191,7 +192,8 @@ class RunDir:
         try:
             return pd.read_parquet(self.results)
         except (OSError, ValueError, pa.ArrowException) as exc:
-            raise InputError(f"{what}: cannot read {self.results} (damaged?): {exc}") from None
+            raise InputError(f"{what}: cannot read {self.results} (damaged?): {exc}; re-run the "
+                             "command with --resume to rebuild it") from None
 
     def check_results(self, meta: dict, what: str = "RUN_DIR") -> None:
         """``results.parquet`` matches the checksum the finished sweep wrote into meta.json."""
