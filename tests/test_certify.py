@@ -126,3 +126,18 @@ def test_cli_certify_end_to_end_and_resume(tmp_path):
     assert cert["study_fingerprint"] == load_study(str(study)).fingerprint()
     assert (out / "batches" / "batch_0000" / "results.parquet").is_file()   # a run directory
     assert main(common + ["--max-samples", "40", "--resume", "--confidence", "0.8"]) == 2
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(values={"K2": -5.0}), "K2"),                    # a gain the batches' check refuses
+    (dict(cell=0, batch=10**9), "--batch"),
+    (dict(cell=0, target_p=1e-320), "--target-p"),
+])
+def test_a_refused_certification_leaves_no_directory(tmp_path, kw, match):
+    """Every value, the first batch's study included, is checked before the directory is
+    created (a leftover certify.json would refuse the corrected command)."""
+    args = {"target_p": 0.3, "confidence": 0.9, "max_samples": 8, **kw}
+    with pytest.raises(InputError, match=match):
+        cf.run_certification(_GRID, tmp_path / "cert", args.pop("target_p"),
+                             args.pop("confidence"), args.pop("max_samples"), **args)
+    assert not (tmp_path / "cert").exists()

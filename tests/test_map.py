@@ -166,6 +166,25 @@ def test_budget_is_respected():
     assert info["stop"] == "budget" and 1500 < info["engagements"] <= 2000
 
 
+@pytest.mark.parametrize("dense", [False, True])
+def test_the_size_limit_is_the_most_a_map_can_run(dense):
+    """sizes.map_engagements (what the command line refuses by) is reached, not exceeded, by
+    a map whose every cell stays undecided (p = P: half the engagements fail)."""
+    from jaxguide.analysis.sizes import map_engagements
+
+    spec = sm.MapSpec(_axes(), 0.5, coarse=3, depth=2, per_look=4, looks=3, dense=dense)
+
+    def undecided(wanted):
+        n = spec.per_look * (spec.looks if dense else 1)
+        return {c.uid: (n // 2, n) for c in wanted}
+
+    rounds = []
+    cells, info = sm.refine(spec, undecided, lambda r, n: rounds.append(n))
+    first, most = map_engagements(3, 2, 4, 3, dense)
+    assert rounds[0] == first and info["engagements"] == most
+    assert {c.verdict for c in cells} == {"undecided"}
+
+
 # --------------------------------------------------------------------------- on the simulator
 
 

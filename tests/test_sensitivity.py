@@ -226,3 +226,10 @@ def test_indices_per_grid_cell_and_random_input_note():
     f = table[table.output == "failed"]
     assert f["S1"].isna().all() and f["note"].str.contains("constant").all()
     assert table["note"].str.contains("in-simulation random inputs").all()
+
+
+def test_a_bootstrap_past_the_memory_is_refused_before_anything_is_written(tmp_path):
+    """A library call gets the command line's limit (sizes.check_bootstrap): no directory."""
+    with pytest.raises(InputError, match=r"--bootstrap: 1000000000000 replicates .* GiB"):
+        sens.run_sensitivity(_TINY, tmp_path / "o", samples=4, n_boot=10**12)
+    assert not (tmp_path / "o").exists()

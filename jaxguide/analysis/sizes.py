@@ -1,15 +1,15 @@
 """Size limits of the analysis commands (map, certify, sensitivity, report), free of JAX.
 
-Every size is the number of engagements a setting makes a command hold at once, checked
-with :func:`jaxguide.sim.errors.check_engagements` (the memory estimate of a sweep's
-study), so the command line refuses an input that would exhaust memory, or run for
-hours before failing, in milliseconds and before JAX is imported; the library
-functions call the same checks.
+A size is the number of engagements a setting makes a command hold at once, checked with
+:func:`jaxguide.sim.errors.check_engagements` (the limit and memory estimate of a sweep's
+study; a bootstrap's arrays against the same available memory), so the command line
+refuses an input that would exhaust memory, or run for hours before failing, in
+milliseconds and before JAX is imported; the library functions call the same checks.
 """
 
 from __future__ import annotations
 
-from jaxguide.sim.errors import MAX_ENGAGEMENTS, InputError, check_engagements, check_memory
+from jaxguide.sim.errors import InputError, check_engagements, check_memory
 
 #: looks an undecided map cell gets before it is split (below the final depth)
 SPLIT_AFTER_LOOKS = 2
@@ -66,10 +66,8 @@ BOOTSTRAP_BYTES_PER_ROW = 16
 
 
 def check_bootstrap(field: str, n_boot: int, rows: int) -> int:
-    """``n_boot`` bootstrap replicates of a cell's ``rows`` outputs, all held at once."""
-    if n_boot > MAX_ENGAGEMENTS:
-        raise InputError(f"{field}: {n_boot} is out of range; allowed: 0 <= {field.lstrip('-')} "
-                         f"<= {MAX_ENGAGEMENTS}")
+    """``n_boot`` bootstrap replicates of a cell's ``rows`` outputs, all held at once (the
+    command line bounds ``n_boot`` by MAX_ENGAGEMENTS before it knows ``rows``)."""
     check_memory(field, n_boot * rows * BOOTSTRAP_BYTES_PER_ROW,
                  f"{n_boot} replicates of {rows} outputs", "fewer replicates")
     return int(n_boot)
