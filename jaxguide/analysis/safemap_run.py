@@ -407,11 +407,12 @@ def is_map_dir(run_dir) -> bool:
     return (p / MAP_JSON).is_file() and (p / CELLS).is_file()
 
 
-def load_map(run_dir) -> tuple[sm.MapSpec, pd.DataFrame, dict]:
-    """``(spec, cells.parquet, map.json)`` of a map's run directory."""
+def load_map(run_dir, what: str = "RUN_DIR") -> tuple[sm.MapSpec, pd.DataFrame, dict]:
+    """``(spec, cells.parquet, map.json)`` of a map's run directory; a damaged file is an
+    InputError naming it (``what``: the argument that named the directory)."""
     p = Path(run_dir)
     if not is_map_dir(p):
-        raise InputError(f"RUN_DIR: {str(p)!r} holds no map ({MAP_JSON}, {CELLS}); allowed: "
+        raise InputError(f"{what}: {str(p)!r} holds no map ({MAP_JSON}, {CELLS}); allowed: "
                          "a directory written by 'jaxguide map'")
     redo = f"re-run the map with --resume on {str(p)!r} to rewrite it"
     try:
@@ -421,26 +422,33 @@ def load_map(run_dir) -> tuple[sm.MapSpec, pd.DataFrame, dict]:
             raise KeyError(missing[0])
         spec = spec_from_json(info["map"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise InputError(f"RUN_DIR: {p / MAP_JSON} is damaged ({type(exc).__name__}: {exc}); "
+        raise InputError(f"{what}: {p / MAP_JSON} is damaged ({type(exc).__name__}: {exc}); "
                          f"{redo}") from None
     try:
         cells = pd.read_parquet(p / CELLS)
     except (OSError, ValueError, pa.ArrowException) as exc:
-        raise InputError(f"RUN_DIR: {p / CELLS} is damaged ({exc}); {redo}") from None
+        raise InputError(f"{what}: {p / CELLS} is damaged ({exc}); {redo}") from None
     missing = [c for c in sm.CELL_COLUMNS if c not in cells.columns]
     if missing:
-        raise InputError(f"RUN_DIR: {p / CELLS} is damaged (no column {missing[0]!r}); {redo}")
+        raise InputError(f"{what}: {p / CELLS} is damaged (no column {missing[0]!r}); {redo}")
     return spec, cells, info
 
 
-def compare_dirs(map_dir, dense_dir) -> dict:
-    """:func:`jaxguide.analysis.safemap.compare` of a map and its dense run (same settings)."""
-    spec, cells, info = load_map(map_dir)
-    dspec, dcells, dinfo = load_map(dense_dir)
+def dense_baseline(spec: sm.MapSpec, dense_dir) -> tuple[pd.DataFrame, dict]:
+    """``(cells, map.json)`` of the ``--dense`` run a map of ``spec`` is compared with,
+    refused (InputError) if it is none or has other settings: checked before the map runs."""
+    dspec, dcells, dinfo = load_map(dense_dir, "--compare")
     if not dspec.dense:
         raise InputError(f"--compare: {str(dense_dir)!r} is not a --dense run")
     plain = dataclasses.replace(dspec, dense=False, budget=None)
     if plain != dataclasses.replace(spec, budget=None):
         raise InputError("--compare: the dense run's settings differ from the map's (axes, P, "
                          "confidence, coarse, depth, per-look, looks must match)")
+    return dcells, dinfo
+
+
+def compare_dirs(map_dir, dense_dir) -> dict:
+    """:func:`jaxguide.analysis.safemap.compare` of a map and its dense run (same settings)."""
+    spec, cells, info = load_map(map_dir)
+    dcells, dinfo = dense_baseline(spec, dense_dir)
     return sm.compare(spec, cells, dcells, info["engagements"], dinfo["engagements"])

@@ -56,6 +56,8 @@ def cmd_map(args) -> int:
     spec = safemap_run.map_spec(study, names, args.target_p, confidence=args.confidence,
                                 coarse=args.coarse, depth=args.depth, per_look=args.per_look,
                                 looks=args.looks, budget=args.budget, dense=args.dense)
+    if args.compare:
+        safemap_run.dense_baseline(spec, args.compare)   # before the map runs, not after
     say = lambda r, n: print(f"map: round {r}, {n} engagements", file=sys.stderr)  # noqa: E731
     info = safemap_run.run_map(study, spec, args.out, chunk=args.chunk, resume=args.resume,
                                devices=args.devices, progress=say, scheduler=args.scheduler)
