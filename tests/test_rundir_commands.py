@@ -224,3 +224,26 @@ def test_the_parent_of_a_new_run_directory_must_be_writable(tmp_path, monkeypatc
     assert args.check_out("--out", tmp_path / "ro" / "out") == tmp_path / "ro" / "out"
     (tmp_path / "ro" / "out" / "meta.json").write_text("{}")      # a run to resume: no rename
     assert args.check_run_out("--out", tmp_path / "ro" / "out") == tmp_path / "ro" / "out"
+
+
+def test_a_figure_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    """save_figure (every command's figures: map.png, indices_*.png, the report's) goes
+    through a temporary name; a full disk leaves neither it nor a half figure."""
+    from matplotlib.figure import Figure
+
+    from jaxguide.analysis.plots import save_figure
+    from jaxguide.sim.errors import DiskFullError
+
+    fig = Figure()
+    fig.add_subplot().plot([0, 1])
+    assert save_figure(fig, tmp_path / "a.svg") == tmp_path / "a.svg"
+    assert (tmp_path / "a.svg").read_bytes().lstrip().startswith(b"<?xml")
+
+    def full(self, fname, **kw):
+        Path(fname).write_bytes(b"\x89PNG half")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full)
+    with pytest.raises(DiskFullError, match=r"no space left on device writing .*b\.png; free"):
+        save_figure(fig, tmp_path / "b.png")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.svg"]

@@ -32,11 +32,14 @@ import pickle
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 
 import matplotlib as mpl
 import numpy as np
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the 3d projection)
+
+from jaxguide.sim.errors import writing
 
 STYLE = {
     "font.size": 11,
@@ -88,7 +91,12 @@ def save_figure(fig: Figure, path, dpi: int = DPI, tight: bool | None = None):
     (:func:`fixed_figure`) is cropped."""
     if tight is None:
         tight = fig.get_layout_engine() is None and not getattr(fig, FIXED_LAYOUT, False)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight" if tight else None)
+    target = Path(path)
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")     # never a half-written figure
+    with writing(target, tmp):
+        fig.savefig(tmp, format=target.suffix.lstrip(".") or None, dpi=dpi,
+                    bbox_inches="tight" if tight else None)
+        os.replace(tmp, target)
     return path
 
 

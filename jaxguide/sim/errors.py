@@ -10,6 +10,7 @@ an argument error costs milliseconds, not seconds.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import math
 import os
@@ -126,6 +127,20 @@ def is_disk_full(exc: BaseException) -> bool:
     """Whether ``exc`` is an OSError of a full disk (pyarrow's carry the errno only in text)."""
     return isinstance(exc, OSError) and (exc.errno in DISK_FULL_ERRNOS
                                          or "No space left on device" in str(exc))
+
+
+@contextlib.contextmanager
+def writing(path, tmp: Path):
+    """Around the writing of the temporary file ``tmp`` that becomes ``path``: it is removed if
+    the writing fails (a kill -9's leftover: resume removes it), and a full disk becomes
+    :class:`DiskFullError` naming ``path``."""
+    try:
+        yield
+    except BaseException as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise DiskFullError(path) from None
+        raise
 
 
 def read_toml(path: Path) -> tuple[dict, str]:

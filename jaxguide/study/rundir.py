@@ -32,7 +32,6 @@ written removes its temporary and raises
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import fcntl
 import hashlib
@@ -50,7 +49,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from jaxguide.sim import jsonio
-from jaxguide.sim.errors import DiskFullError, is_disk_full
+from jaxguide.sim.errors import DiskFullError, is_disk_full, writing
 from jaxguide.sim.validation import InputError
 from jaxguide.study.parse import load_study
 from jaxguide.study.table import Plan
@@ -97,23 +96,10 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
-@contextlib.contextmanager
-def _writing(path: Path, tmp: Path):
-    """Around the writing of ``tmp`` (to become ``path``): the temporary file is removed if the
-    writing fails, and a full disk becomes :class:`DiskFullError` naming ``path``."""
-    try:
-        yield
-    except BaseException as exc:      # (a kill -9's leftover: resume removes it)
-        tmp.unlink(missing_ok=True)
-        if is_disk_full(exc):
-            raise DiskFullError(path) from None
-        raise
-
-
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``path`` through a temporary file and ``os.replace`` (never half written)."""
     tmp = _tmp_name(path)
-    with _writing(path, tmp):
+    with writing(path, tmp):
         with open(tmp, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -124,7 +110,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 def atomic_parquet(df: pd.DataFrame, path: Path) -> None:
     """``df`` (no index) as Parquet at ``path``, atomically."""
     tmp = _tmp_name(path)
-    with _writing(path, tmp):
+    with writing(path, tmp):
         df.to_parquet(tmp, index=False)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
