@@ -90,6 +90,15 @@ def _analysis_runs(base: Path) -> None:
     (base / "columnless_indices" / "indices.csv").write_text("x,y\n1,2\n")
     shutil.copytree(base / "cert", base / "bad_cert")
     (base / "bad_cert" / "certify.json").write_text("{not json")
+    # the files every run directory holds, damaged in the new commands' directories
+    for run, name in (("map", "meta.json"), ("map", "results.parquet"), ("map", "study.toml"),
+                      ("sens", "meta.json"), ("sens", "results.parquet"), ("sens", "study.toml")):
+        copy = base / f"{run}_bad_{name.split('.')[0]}"
+        shutil.copytree(base / run, copy)
+        if name == "study.toml":      # half a study may still parse: no TOML at all
+            (copy / name).write_text("[grid\n")
+        else:
+            _truncate(copy / name)
 
 
 @pytest.fixture(scope="module")
@@ -333,6 +342,16 @@ CASES += [
     (["report", "{T}/empty_indices", "--out", "{T}/o"], "indices.csv"),
     (["report", "{T}/columnless_indices", "--out", "{T}/o"], "indices.csv"),
     (["rerun", "{T}/map", "--id", "0", "--out", "{T}/map/chunks"], "inside the run directory"),
+    (["report", "{T}/map_bad_meta", "--out", "{T}/o"], "meta.json"),
+    (["report", "{T}/map_bad_results", "--out", "{T}/o"], "results.parquet"),
+    (["report", "{T}/map_bad_study", "--out", "{T}/o"], "study.toml"),
+    (["report", "{T}/sens_bad_meta", "--out", "{T}/o"], "meta.json"),
+    (["report", "{T}/sens_bad_results", "--out", "{T}/o"], "results.parquet"),
+    (["report", "{T}/sens_bad_study", "--out", "{T}/o"], "study.toml"),
+    (["rerun", "{T}/map_bad_results", "--id", "0", "--out", "{T}/o"], "results.parquet"),
+    ([*_MAP, "--out", "{T}/map_bad_meta", "--resume"], "meta.json"),
+    ([*_SENS, "--out", "{T}/sens_bad_meta", "--resume"], "meta.json"),
+    ([*_SENS, "--out", "{T}/sens_bad_study", "--resume"], "study"),
 ]
 
 
@@ -344,10 +363,12 @@ def test_the_table_is_large_and_covers_every_command():
 
 def test_every_file_the_new_readers_take_has_a_damaged_case(tree):
     damaged = {"bad_mapjson": "map/map.json", "bad_cells": "map/cells.parquet",
-               "bad_indices": "sens/indices.csv", "bad_cert": "cert/certify.json"}
+               "bad_indices": "sens/indices.csv", "bad_cert": "cert/certify.json",
+               **{f"{run}_bad_{name.split('.')[0]}": f"{run}/{name}" for run in ("map", "sens")
+                  for name in ("meta.json", "results.parquet", "study.toml")}}
     for copy, original in damaged.items():
-        name = Path(original).name
-        assert (tree / copy / name).read_bytes() != (tree / original).read_bytes()
+        inside = Path(original).relative_to(Path(original).parts[0])
+        assert (tree / copy / inside).read_bytes() != (tree / original).read_bytes()
         assert any(f"{{T}}/{copy}" in a for argv, _ in CASES for a in argv)
 
 
