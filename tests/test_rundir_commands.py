@@ -15,6 +15,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import warnings
 from contextlib import redirect_stderr
 from pathlib import Path
@@ -247,3 +248,28 @@ def test_a_figure_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     with pytest.raises(DiskFullError, match=r"no space left on device writing .*b\.png; free"):
         save_figure(fig, tmp_path / "b.png")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.svg"]
+
+
+@pytest.mark.slow
+def test_a_map_and_its_resume_started_while_it_runs(ref, tmp_path):
+    """The issue's race: a map, and a --resume of it started while it runs (two processes).
+    The second is refused naming the first, which runs to the end."""
+    out = tmp_path / "map"
+    argv = _argv("map", ref / "study.toml", out)
+    first = subprocess.Popen([sys.executable, "-m", "jaxguide.cli", *argv], text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    try:
+        lock = out / ".lock"
+        for _ in range(600):          # until it holds its directory
+            if lock.exists() and lock.read_text().strip() == str(first.pid):
+                break
+            if first.poll() is not None:
+                pytest.fail(f"the first map ended before the second started: {first.stderr.read()}")
+            time.sleep(0.05)
+        rc, err = _main(argv + ["--resume"])
+        assert rc == 2 and f"in use by another run (process {first.pid})" in err, err
+    finally:
+        _, stderr = first.communicate(timeout=300)
+    assert first.returncode == 0, stderr
+    _same_outputs("map", out, ref / "map")
