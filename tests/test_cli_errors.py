@@ -42,7 +42,8 @@ CASES = [
     ("certify {study} --cell 0 --target-p 0.01 --batch 0 --out {o}", "--batch", ">= 1"),
     ("map {study} --axes K1,K2 --target-p 2 --out {o}", "--target-p", "< 1"),
     # sizes from the memory estimate, and the other options of issue 29: before JAX too
-    ("map {study} --axes K1,K2 --target-p 0.1 --coarse 100000 --out {o}", "--coarse", "<= 50000000"),
+    ("map {study} --axes K1,K2 --target-p 0.1 --coarse 100000 --out {o}", "--coarse",
+     "<= 50000000"),
     ("map {study} --axes K1,K2 --target-p 0.1 --per-look 1000000000 --out {o}", "--per-look",
      "<= 50000000"),
     ("map {study} --axes K1,K2 --target-p 0.1 --looks 10000000000000000000 --out {o}", "--looks",

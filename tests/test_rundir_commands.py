@@ -85,7 +85,8 @@ def _same_outputs(cmd: str, a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     if cmd == "certify":
         ca, cb = (json.loads((d / "certificate.json").read_text()) for d in (a, b))
-        assert {k: ca[k] for k in ("verdict", "n", "k")} == {k: cb[k] for k in ("verdict", "n", "k")}
+        keys = ("verdict", "n", "k")
+        assert {k: ca[k] for k in keys} == {k: cb[k] for k in keys}
 
 
 @pytest.mark.parametrize("cmd", COMMANDS)

@@ -259,7 +259,8 @@ class _Chunks:
 # --------------------------------------------------------------------------- the directory
 
 
-def _check_open(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, resume: bool) -> dict | None:
+def _check_open(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int,
+                resume: bool) -> dict | None:
     """Every check of :func:`_open`, with nothing written: the stored meta of a map to resume,
     or None (a new directory)."""
     if rd.meta.exists():

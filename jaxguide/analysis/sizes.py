@@ -36,7 +36,8 @@ def map_engagements(coarse: int, depth: int, per_look: int, looks: int,
     if dense:
         return final * looks * per_look, final * looks * per_look
     coarser = sum((coarse * 2**d) ** 2 for d in range(depth))
-    return coarse**2 * per_look, (coarser * min(SPLIT_AFTER_LOOKS, looks) + final * looks) * per_look
+    most = (coarser * min(SPLIT_AFTER_LOOKS, looks) + final * looks) * per_look
+    return coarse**2 * per_look, most
 
 
 def check_map_sizes(coarse: int, depth: int, per_look: int, looks: int, dense: bool,

@@ -35,10 +35,12 @@ def parse_set(text: str) -> dict[str, float]:
             if not math.isfinite(number):
                 raise ValueError
         except ValueError:
-            raise checks.input_error(f"--set: {item!r} is not NAME=NUMBER; allowed: a comma-separated "
-                                     "list of finite numbers like K1=0.002,K2=40") from None
+            raise checks.input_error(f"--set: {item!r} is not NAME=NUMBER; allowed: a "
+                                     "comma-separated list of finite numbers like "
+                                     "K1=0.002,K2=40") from None
         if name.strip() in out:
-            raise checks.input_error(f"--set: {name.strip()} is given twice; allowed: each name once")
+            raise checks.input_error(f"--set: {name.strip()} is given twice; allowed: each name "
+                                     "once")
         out[name.strip()] = number
     return out
 
