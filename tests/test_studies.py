@@ -177,7 +177,7 @@ EDGE = {"seed": 3, "samples": 4, "sampler": "sobol", "sim": {"tf": 1.0},
                                   "high": 0.5}}}
 FINGERPRINTS = {"actuator_limits": "3ecb8b688f537b60", "autopilot_lag": "5cf38ca2ab8cd364",
                 "default": "ee94d7a702ba19fc", "disturbance_amplitude": "ac02d9828db6ff7f",
-                "gain_grid_k1_k2": "13519896e9c23527", "paper_mt_dispersion": "0969fb3ebebefd37",
+                "gain_grid_k1_k2": "9ef7716f98b2d3eb", "paper_mt_dispersion": "0969fb3ebebefd37",
                 "quadrotor_wind": "192dca1aa14242fe"}
 
 

@@ -15,6 +15,8 @@ in the paper), 100 s.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from jaxguide.model.names import SCENARIOS
@@ -48,10 +50,12 @@ def paper_bounds(name: str) -> Bounds:
 
 def paper_initial(V_d: float) -> InitialCondition:
     """The paper's initial geometry (docs/errata.md item 5 for r(0))."""
-    rel = T0 - P0
-    r0 = float(np.linalg.norm(rel))
-    return InitialCondition.make(p_P0=P0, r0=r0, theta0=float(np.arcsin(rel[2] / r0)),
-                                 psi0=float(np.arctan2(rel[1], rel[0])), V_P0=V_d,
+    # Scalar libm calls, not NumPy's CPU-dispatched ufuncs: a study's base values
+    # are the same on every machine (jaxguide.study.portable).
+    dx, dy, dz = (float(c) for c in T0 - P0)
+    r0 = math.sqrt(dx * dx + dy * dy + dz * dz)
+    return InitialCondition.make(p_P0=P0, r0=r0, theta0=math.asin(dz / r0),
+                                 psi0=math.atan2(dy, dx), V_P0=V_d,
                                  gamma_P0=np.deg2rad(10.0), chi_P0=np.deg2rad(10.0))
 
 

@@ -3,7 +3,8 @@
 ``uniform`` on [low, high]; ``normal`` (mean, std), truncated to [low, high]
 when either is given (``truncnormal`` requires both).  A distribution maps a
 uniform u in (0, 1) to its value (:meth:`Dist.ppf`), so random, Latin
-hypercube and Sobol designs all sample it the same way.
+hypercube and Sobol designs all sample it the same way.  The transforms use
+:mod:`jaxguide.study.portable` only, so a draw is the same on every machine.
 """
 
 from __future__ import annotations
@@ -13,10 +14,9 @@ from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
-from scipy.special import ndtr
-from scipy.stats import truncnorm
 
 from jaxguide.sim.validation import InputError
+from jaxguide.study.portable import normal_cdf, truncated_normal_ppf
 
 DIST_KEYS = {"uniform": ("dist", "low", "high"),
              "normal": ("dist", "mean", "std", "low", "high"),
@@ -45,9 +45,7 @@ class Dist:
         u = np.asarray(u, dtype=float)
         if self.kind == "uniform":
             return self.low + u * (self.high - self.low)
-        a = (self.low - self.mean) / self.std
-        b = (self.high - self.mean) / self.std
-        x = truncnorm.ppf(u, a, b, loc=self.mean, scale=self.std)
+        x = truncated_normal_ppf(u, self.mean, self.std, self.low, self.high)
         return np.clip(x, self.low, self.high)
 
     def canonical(self) -> dict:
@@ -97,7 +95,7 @@ def _normal(key: str, kind: str, vals: dict) -> Dist:
                          f"std = {std:g}")
     if math.isnan(lo) or math.isnan(hi) or not lo < hi:
         raise InputError(f"{key}: truncation needs low < high, got [{lo:g}, {hi:g}]")
-    mass = float(ndtr((hi - mean) / std) - ndtr((lo - mean) / std))
+    mass = normal_cdf((hi - mean) / std) - normal_cdf((lo - mean) / std)
     if not mass > 1e-12:
         raise InputError(f"{key}: truncation interval [{lo:g}, {hi:g}] has no probability mass "
                          f"under normal(mean = {mean:g}, std = {std:g})")

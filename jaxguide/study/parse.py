@@ -88,6 +88,7 @@ from jaxguide.sim.errors import read_toml
 from jaxguide.sim.validation import InputError
 from jaxguide.study.designs import DESIGNS, check_design
 from jaxguide.study.dists import number, parse_dist
+from jaxguide.study.portable import geometric_values, linear_values
 from jaxguide.study.schema import (ADDRESS, ALLOWED_DOMAIN, COLUMN_PARAM, PARAMS, STUDY_PLANTS,
                                    TARGET_FAMILIES)
 from jaxguide.study.spec import Axis, Dispersion, Source, Study
@@ -101,6 +102,8 @@ SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag")
 GRID_SPEC_KEYS = ("linspace", "logspace")
 DEFAULT_CHUNK = 256
 MAX_ENGAGEMENTS = 50_000_000
+#: The most values of a linspace / logspace grid axis (each computed exactly, ~0.1 ms).
+MAX_AXIS_VALUES = 10_000
 # Memory one engagement takes while a study runs: its table row (0.8 KB, 101 columns of
 # studies/default.toml) and its results row (0.9 KB, 124 columns) held about three times
 # (chunk frame, merge, summary): 3.5 KB, rounded up.
@@ -207,17 +210,17 @@ def _spaced_values(key: str, spec: Mapping) -> np.ndarray:
     n = args[2]
     if not (isinstance(n, int) and not isinstance(n, bool)):
         raise InputError(f"{key}.{kind}[2]: n must be an integer, got {n!r}")
-    if not 1 <= n <= MAX_ENGAGEMENTS:     # before np.linspace allocates n values
+    if not 1 <= n <= MAX_AXIS_VALUES:     # before the values are computed one by one
         raise InputError(f"{key}.{kind}[2]: n = {n} is out of range; allowed: "
-                         f"1 <= n <= {MAX_ENGAGEMENTS} (the most engagements of a study)")
+                         f"1 <= n <= {MAX_AXIS_VALUES} (the most values of a spaced grid axis)")
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise InputError(f"{key}.{kind}: endpoints must be finite, got [{lo:g}, {hi:g}]")
     if kind == "linspace":
-        return np.linspace(lo, hi, n)
+        return linear_values(lo, hi, n)
     if not (lo > 0 and hi > 0):
         raise InputError(f"{key}.logspace: endpoints are values (geometric spacing) and "
                          f"must be > 0, got [{lo:g}, {hi:g}]")
-    return np.geomspace(lo, hi, n)
+    return geometric_values(lo, hi, n)
 
 
 def axis_values(key: str, spec) -> np.ndarray:
