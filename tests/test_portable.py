@@ -76,6 +76,30 @@ def test_normal_cdf_and_ppf_match_scipy():
     np.testing.assert_allclose(z, norm.ppf(u), rtol=4e-15, atol=1e-15)
 
 
+def test_exp_is_within_one_ulp():
+    x = np.concatenate([np.random.default_rng(3).uniform(-700.0, 709.0, 50_000),
+                        [0.0, -1e-300, 1e-20, 0.5 * np.log(2.0), -745.0]])
+    np.testing.assert_allclose(portable.exp(x), np.exp(x), rtol=2.3e-16, atol=0.0)
+    assert portable.exp(np.array([0.0]))[0] == 1.0
+
+
+def test_normal_cdf_array_matches_scipy_and_the_decimal_phi():
+    """Φ on arrays (the copula's u' = Φ(z')): within 1e-15 of scipy everywhere and within
+    2e-16 of the correctly rounded Φ (decimal), and within 1e-14 relative of it in the tails
+    (|z| > 2.5, the continued fraction; below, 1/2 − φ S cancels to an absolute error)."""
+    z = np.concatenate([np.linspace(-40.0, 40.0, 160_001),
+                        np.random.default_rng(4).normal(0.0, 3.0, 100_000), [np.nextafter(2.5, 0)]])
+    np.testing.assert_allclose(portable.normal_cdf_array(z), ndtr(z), rtol=0.0, atol=1e-15)
+    x = np.array([-37.5, -20.0, -8.0, -3.7, -2.5, np.nextafter(-2.5, 0), -1.0, -1e-3, 0.0, 0.7,
+                  2.4, 2.6, 6.0])
+    ref = np.array([portable.normal_cdf(v) for v in x])
+    np.testing.assert_allclose(portable.normal_cdf_array(x), ref, rtol=1e-14, atol=2e-16)
+    tails = np.abs(x) > 2.5
+    np.testing.assert_allclose(portable.normal_cdf_array(x[tails]), ref[tails], rtol=1e-15)
+    assert np.isnan(portable.normal_cdf_array(np.array([np.nan])))[0]
+    assert np.all(np.diff(portable.normal_cdf_array(np.linspace(-8.0, 8.0, 100_001))) >= 0)
+
+
 @pytest.mark.parametrize("mean, std, low, high", [
     (0.0, 1.0, -np.inf, np.inf), (16.97, 2.0, 10.0, 24.0), (0.17, 0.2, -1.0, 1.0),
     (0.0, 1.0, 3.0, 8.0), (0.0, 1.0, -8.0, -3.0), (0.0, 1.0, 10.0, 11.0), (5.0, 3.0, -np.inf, 4.0)])
@@ -90,8 +114,9 @@ def test_truncated_normal_ppf_matches_scipy(mean, std, low, high):
 _FINGERPRINTS = """
 import glob, hashlib, json
 import numpy as np
-from jaxguide.study import parse, schema, table
-out = {}
+from jaxguide.study import parse, portable, schema, table
+z = np.linspace(-40.0, 40.0, 100_001)
+out = {"normal_cdf_array": hashlib.sha256(portable.normal_cdf_array(z).tobytes()).hexdigest()}
 for path in sorted(glob.glob("studies/*.toml")):
     study = parse.load_study(path)
     t = table.expand(study, validate=False).table
@@ -110,13 +135,14 @@ def _study_values(env: dict) -> dict:
 
 
 def test_study_values_do_not_depend_on_numpy_simd_dispatch():
-    """Fingerprints and table inputs of every shipped study are identical with NumPy's
-    SIMD dispatch (the features this CPU has beyond the baseline) disabled."""
+    """Fingerprints and table inputs of every shipped study (a correlated one among them)
+    and Φ on arrays are identical with NumPy's SIMD dispatch (the features this CPU has
+    beyond the baseline) disabled."""
     from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
 
     present = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
     env = {k: v for k, v in os.environ.items() if k != "NPY_DISABLE_CPU_FEATURES"}
     full = _study_values(env)
     restricted = _study_values({**env, "NPY_DISABLE_CPU_FEATURES": " ".join(present)})
-    assert len(full) >= 10
+    assert len(full) >= 12 and "studies/correlated_maneuver.toml" in full
     assert full == restricted, present

@@ -178,7 +178,7 @@ EDGE = {"seed": 3, "samples": 4, "sampler": "sobol", "sim": {"tf": 1.0},
 FINGERPRINTS = {"actuator_limits": "3ecb8b688f537b60", "autopilot_lag": "5cf38ca2ab8cd364",
                 "default": "ee94d7a702ba19fc", "disturbance_amplitude": "ac02d9828db6ff7f",
                 "gain_grid_k1_k2": "9ef7716f98b2d3eb", "paper_mt_dispersion": "0969fb3ebebefd37",
-                "quadrotor_wind": "192dca1aa14242fe"}
+                "quadrotor_wind": "192dca1aa14242fe", "correlated_maneuver": "f6e8bc7e2b09a874"}
 
 
 def test_fingerprints_are_stable():

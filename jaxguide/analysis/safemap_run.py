@@ -51,8 +51,8 @@ from jaxguide.study.rundir import (RunDir, atomic_parquet, atomic_write_bytes, w
                                    x64_enabled)
 from jaxguide.study.runner import code_revision, device_description, summarize
 from jaxguide.study.spec import Study
-from jaxguide.study.table import (Plan, period_steps_column, base_columns, needs_random_inputs,
-                                  params_from_table, unit_samples)
+from jaxguide.study.table import (Plan, base_columns, dispersion_draws, needs_random_inputs,
+                                  params_from_table, period_steps_column, unit_samples)
 from jaxguide.study.toml_io import study_text
 
 MAP_JSON, CELLS, FIGURE = "map.json", "cells.parquet", "map.png"
@@ -120,9 +120,9 @@ class _Rows:
         if self.study.dispersions:
             u = unit_samples(self.draws, sm.block_key(spec, uid, look),
                              len(self.study.dispersions))
-            for j, dsp in enumerate(self.study.dispersions):
+            for dsp, x in zip(self.study.dispersions, dispersion_draws(self.study, u)):
                 for col in dsp.source.columns:
-                    cols[col] = dsp.dist.ppf(u[:, j])
+                    cols[col] = x.copy()
         steps = period_steps_column(cols["guidance_dt"], self.study.dt)
         return pd.DataFrame({**front, **cols, "guidance_period_steps": steps})
 

@@ -54,6 +54,10 @@ Schema (every key optional unless marked)::
     theta0 = {dist = "normal", mean = 0.0, std = 0.2, low = -0.6, high = 0.6}  # truncated
     psi0 = {dist = "normal", mean = 0.0, std = 0.3}                         # untruncated
 
+    [correlation]                   # rank correlations of some dispersions (study.copula)
+    inputs = ["r0", "theta0"]       # dispersions by parameter name (target.V_T0, ...)
+    spearman = [[1.0, 0.5], [0.5, 1.0]]   # symmetric, unit diagonal, positive definite
+
 Parameters: the flat names of :mod:`jaxguide.study.schema` (a 3-vector ``v`` is
 also addressable per component as ``v_x, v_y, v_z`` (inertial) or ``v_r,
 v_gamma, v_chi`` (body channels)): gains ``K1 K2 K_v w1 w2 phi``; bounds ``a b
@@ -86,6 +90,7 @@ from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES
 from jaxguide.sim import validation
 from jaxguide.sim.errors import read_toml
 from jaxguide.sim.validation import InputError
+from jaxguide.study.copula import parse_correlation
 from jaxguide.study.designs import DESIGNS, check_design
 from jaxguide.study.dists import number, parse_dist
 from jaxguide.study.portable import geometric_values, linear_values
@@ -96,8 +101,8 @@ from jaxguide.study.table import base_columns, cell_grid_values
 
 SAMPLERS = ("random", "lhs", "sobol") + DESIGNS   # designs: jaxguide.study.designs
 TOP_KEYS = ("name", "description", "seed", "samples", "sampler", "replicates", "chunk",
-            "sim", "base", "target", "disturbance", "grid", "dispersion")
-SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion")
+            "sim", "base", "target", "disturbance", "grid", "dispersion", "correlation")
+SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion", "correlation")
 SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag")
 GRID_SPEC_KEYS = ("linspace", "logspace")
 DEFAULT_CHUNK = 256
@@ -498,6 +503,10 @@ def parse_study(raw: Mapping, name: str = "study", text: str | None = None) -> S
         _parse_grid(values, raw["grid"])
     _parse_dispersion(values, raw.get("dispersion", {}))
     check_design(study.sampler, study.samples, study.dispersions)
+    if "correlation" in raw:
+        study.correlation = parse_correlation(raw["correlation"],
+                                              [d.source.name for d in study.dispersions],
+                                              study.sampler)
     if study.n_engagements > MAX_ENGAGEMENTS:
         raise InputError(f"samples: {study.n_cells} cells x {study.samples} samples = "
                          f"{study.n_engagements} engagements; allowed: <= {MAX_ENGAGEMENTS}")

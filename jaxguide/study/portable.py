@@ -13,7 +13,9 @@ arithmetic:
   correctly rounded from its exact definition (``fractions``, ``decimal``);
 * :func:`normal_cdf`: Φ at a few scalars (truncation masses), in ``decimal``;
 * :func:`normal_ppf`: Φ⁻¹ on arrays (Wichura's AS 241, relative error ~1e-16)
-  with :func:`log`, a logarithm from arithmetic only.
+  with :func:`log`, a logarithm from arithmetic only;
+* :func:`normal_cdf_array`: Φ on arrays (a series near 0, Laplace's continued
+  fraction in the tails) with :func:`exp`, an exponential from arithmetic only.
 """
 
 from __future__ import annotations
@@ -196,3 +198,63 @@ def truncated_normal_ppf(u: np.ndarray, mean: float, std: float, low: float,
     lo_p, hi_p = normal_cdf(alpha), normal_cdf(beta)
     z = normal_ppf(lo_p + u * (hi_p - lo_p))
     return mean + std * (-z if mirrored else z)
+
+
+# --------------------------------------------------------------------------- Φ on arrays
+
+_INV_LN2 = 1.4426950408889634
+_INV_SQRT_2PI = 0.3989422804014327
+#: Below this |z| Φ is summed as a series, above it as a continued fraction (both converge
+#: to ~1e-16 within the fixed number of terms below on their side of it).
+_CDF_SPLIT = 2.5
+_SERIES_TERMS = 60
+_FRACTION_TERMS = 120
+
+
+def exp(x: np.ndarray) -> np.ndarray:
+    """e^x for finite x ≤ 709 from IEEE arithmetic only (relative error ~2e-16).
+
+    x = k ln 2 + r with |r| ≤ ln 2 / 2 (ln 2 split in two so k ln 2 is exact);
+    e^r by its Taylor series to r^17 (the next term is below 1e-22), scaled
+    by 2^k with ``ldexp`` (exact).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    k = np.rint(x * _INV_LN2)
+    r = (x - k * _LN2_HI) - k * _LN2_LO
+    series = np.ones_like(r)
+    for n in range(17, 0, -1):          # Horner: 1 + r (1 + r/2 (1 + r/3 (…)))
+        series = 1.0 + series * r / n
+    return np.ldexp(series, k.astype(np.int64))
+
+
+def _gauss_density(x: np.ndarray) -> np.ndarray:
+    """φ(x) = e^(−x²/2) / √(2π) for x ≥ 0; x² split as h² + (x − h)(x + h) with h the
+    upper bits of x (h² exact), so the exponent's rounding does not grow with x."""
+    h = np.floor(x * 2.0**20) / 2.0**20
+    return _INV_SQRT_2PI * exp(-0.5 * h * h) * exp(-0.5 * (x - h) * (x + h))
+
+
+def normal_cdf_array(z: np.ndarray) -> np.ndarray:
+    """Φ(z), the standard normal CDF, on arrays from arithmetic and :func:`exp` only.
+
+    With x = |z| and Q(x) = 1 − Φ(x) = Φ(−x): for x < 2.5 the series
+    Q = 1/2 − φ(x) Σ x^(2n+1) / (2n+1)!! (all terms positive); above, Laplace's
+    continued fraction Q = φ(x) / (x + 1/(x + 2/(x + 3/(x + …)))), evaluated
+    from its 120th term back (precise relative to Q in the lower tail).  Then
+    Φ(z) = Q(x) for z < 0 and 1 − Q(x) otherwise.  Absolute error ~1e-16.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    x = np.minimum(np.abs(z), 40.0)     # Φ(−40) is below the smallest subnormal
+    phi = _gauss_density(x)
+    near = np.where(x < _CDF_SPLIT, x, 0.0)
+    x2, term, total = near * near, near.copy(), near.copy()
+    for n in range(3, 2 * _SERIES_TERMS + 3, 2):
+        term = term * x2 / n
+        total = total + term
+    far = np.where(x < _CDF_SPLIT, _CDF_SPLIT, x)
+    t = far.copy()
+    for k in range(_FRACTION_TERMS, 0, -1):
+        t = far + k / t
+    q = np.where(x < _CDF_SPLIT, 0.5 - phi * total, phi / t)
+    out = np.where(z < 0.0, q, 1.0 - q)
+    return np.where(np.isnan(z), np.nan, out)

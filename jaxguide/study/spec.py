@@ -19,6 +19,7 @@ import numpy as np
 from jaxguide.model.params import SimConfig
 from jaxguide.model.plants import resolve_plant
 from jaxguide.sim.jsonio import to_jsonable
+from jaxguide.study.copula import Correlation
 from jaxguide.study.dists import Dist
 
 
@@ -74,6 +75,7 @@ class Study:
     replicates: int = 1        # independent randomizations of an lhs / sobol design per cell
     hold: str = "inertial"     # [sim] hold: SimConfig.hold
     lag: str = "vector"        # [sim] lag: SimConfig.lag
+    correlation: Correlation | None = None   # [correlation]: a copula over some dispersions
 
     @property
     def n_cells(self) -> int:
@@ -105,6 +107,8 @@ class Study:
         }
         if self.replicates != 1:      # only then: the fingerprints of existing studies stay
             out["replicates"] = self.replicates
+        if self.correlation is not None:   # likewise
+            out["correlation"] = self.correlation.canonical()
         for key, default in (("hold", "inertial"), ("lag", "vector")):   # likewise
             if getattr(self, key) != default:
                 out["sim"][key] = getattr(self, key)

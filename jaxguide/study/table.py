@@ -37,7 +37,7 @@ from jaxguide.model.plants import resolve_plant
 from jaxguide.model.params import EngagementParams, SimConfig, TargetSpec
 from jaxguide.sim import validation
 from jaxguide.sim.validation import InputError
-from jaxguide.study import designs, schema
+from jaxguide.study import copula, designs, schema
 from jaxguide.study.spec import Study
 
 # --------------------------------------------------------------------------- columns <-> pytrees
@@ -218,6 +218,15 @@ def unit_samples(study: Study, cell: int, d: int) -> np.ndarray:
     return _open_cube(_one_design(study.sampler, study.samples, d, np.random.default_rng(seq)))
 
 
+def dispersion_draws(study: Study, u: np.ndarray) -> list[np.ndarray]:
+    """Each dispersion's values from the design's uniforms ``u`` (N, d), by its inverse CDF,
+    after the Gaussian copula of the study's ``[correlation]`` if it has one
+    (:mod:`jaxguide.study.copula`; without one, u is used as drawn)."""
+    if study.correlation is not None:
+        u = _open_cube(copula.correlate(u, study.correlation))
+    return [dsp.dist.ppf(u[:, j]) for j, dsp in enumerate(study.dispersions)]
+
+
 # --------------------------------------------------------------------------- expansion
 
 
@@ -248,8 +257,7 @@ def _input_columns(study: Study, cell: np.ndarray, front: dict) -> dict[str, np.
     if study.dispersions:
         d = len(study.dispersions)
         u = np.concatenate([unit_samples(study, c, d) for c in range(study.n_cells)], axis=0)
-        for j, dsp in enumerate(study.dispersions):
-            x = dsp.dist.ppf(u[:, j])
+        for dsp, x in zip(study.dispersions, dispersion_draws(study, u)):
             for c in dsp.source.columns:
                 cols[c] = x.copy()
     return cols
