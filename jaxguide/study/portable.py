@@ -244,7 +244,8 @@ def normal_cdf_array(z: np.ndarray) -> np.ndarray:
     Φ(z) = Q(x) for z < 0 and 1 − Q(x) otherwise.  Absolute error ~1e-16.
     """
     z = np.asarray(z, dtype=np.float64)
-    x = np.minimum(np.abs(z), 40.0)     # Φ(−40) is below the smallest subnormal
+    # Φ(−40) is below the smallest subnormal; NaN is put back at the end
+    x = np.where(np.isnan(z), 0.0, np.minimum(np.abs(z), 40.0))
     phi = _gauss_density(x)
     near = np.where(x < _CDF_SPLIT, x, 0.0)
     x2, term, total = near * near, near.copy(), near.copy()
