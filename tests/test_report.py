@@ -458,7 +458,7 @@ def test_violation_plot_legend_states_the_runs_confidence(n_axes):
 def test_recommendation_names_the_upper_bound_at_the_runs_confidence():
     from jaxguide.analysis.report_render import objective_labels
 
-    assert set(objective_labels(0.9)) == set(C.OBJECTIVES)
+    assert set(objective_labels(0.9)) == set(C.OBJECTIVES) | {c for c, _ in C.POINT_OBJECTIVES.values()}
     for c, text in ((0.9, "one-sided 90%"), (0.95, "one-sided 95%"), (0.975, "one-sided 97.5%"),
                     (0.999, "one-sided 99.9%")):
         assert text in objective_labels(c)["upper"]

@@ -14,7 +14,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 import pandas as pd
 
-from jaxguide.analysis import stats
+from jaxguide.analysis import stats, tolerance
 from jaxguide.analysis.intervals import SAMPLERS, failure_interval
 from jaxguide.model import metrics
 from jaxguide.model.metrics import failed
@@ -26,7 +26,13 @@ FAILURE_NOTE = ("failure = violated (ε left (−a, b)) or non-finite (state bec
 #: The steady-state bounds: (column saying whether it holds, column of its value, label).
 SS_BOUNDS = (("ss_bound_holds", "ss_bound_printed", "printed"),
              ("ss_bound_corrected_holds", "ss_bound_corrected", "corrected"))
-OBJECTIVES = {"upper": "min", "margin_worst": "max", "effort_median": "min", "t_conv_p90": "min"}
+#: The recommendation's objectives: the failure bound and the tolerance bounds of the
+#: continuous metrics (:mod:`jaxguide.analysis.tolerance`) ...
+OBJECTIVES = {"upper": "min", "margin_tol": "max", "effort_tol": "min", "t_conv_tol": "min"}
+#: ... or, where a bound is undefined in every cell (too few samples, a non-i.i.d. design),
+#: the point estimate it stands for.
+POINT_OBJECTIVES = {"margin_tol": ("margin_worst", "max"), "effort_tol": ("effort_median", "min"),
+                    "t_conv_tol": ("t_conv_p90", "min")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,7 +172,8 @@ def aggregate(sub: pd.DataFrame, confidence: float = stats.DEFAULT_CONFIDENCE,
                 effort_median=_q(clean, "effort", 0.5), effort_p95=_q(clean, "effort", 0.95),
                 ss_bound_printed_med=_q(sub, "ss_bound_printed", 0.5),
                 ss_bound_corrected_med=_q(sub, "ss_bound_corrected", 0.5),
-                **_fraction_holds(sub), **_convergence(sub))
+                **_fraction_holds(sub), **_convergence(sub),
+                **tolerance.cell_bounds(sub, nonf, confidence, design.sampler))
 
 
 def cell_table(df: pd.DataFrame, by: list[str] | None = None,
@@ -213,21 +220,37 @@ def worst_engagements(df: pd.DataFrame, n: int) -> pd.DataFrame:
     return df.iloc[order]
 
 
+def used_objectives(cells: pd.DataFrame) -> dict[str, str]:
+    """The :data:`OBJECTIVES` a cell table can rank on (column → min/max): each bound, or its
+    :data:`POINT_OBJECTIVES` where the bound is NaN in every cell; columns all NaN left out."""
+    out = {}
+    for col, d in OBJECTIVES.items():
+        if col not in cells or cells[col].isna().all():
+            col, d = POINT_OBJECTIVES.get(col, (col, d))
+        if col in cells and cells[col].notna().any():
+            out[col] = d
+    return out
+
+
 def recommend(cells: pd.DataFrame, objectives: dict[str, str] | None = None) -> np.ndarray:
-    """Pareto mask of grid cells over ``objectives`` (default :data:`OBJECTIVES`,
-    those present; columns entirely NaN are left out)."""
-    obj = {c: d for c, d in (objectives or OBJECTIVES).items() if c in cells and cells[c].notna().any()}
+    """Pareto mask of grid cells over ``objectives`` (default :func:`used_objectives`;
+    columns entirely NaN are left out)."""
+    obj = {c: d for c, d in (objectives or used_objectives(cells)).items()
+           if c in cells and cells[c].notna().any()}
     if not obj or not len(cells):
         return np.zeros(len(cells), bool)
     return stats.pareto_mask(cells, obj)
 
 
-_RANKING = (("upper", True), ("t_conv_p90", True), ("margin_worst", False), ("effort_median", True))
+# each bound, then (ties, or the bound undefined) the point estimate it stands for
+_RANKING = (("upper", True), ("t_conv_tol", True), ("t_conv_p90", True), ("margin_tol", False),
+            ("margin_worst", False), ("effort_tol", True), ("effort_median", True))
 
 
 def ranked_recommendation(cells: pd.DataFrame, mask=None) -> tuple[pd.DataFrame, str]:
     """The Pareto cells (``mask``, default :func:`recommend`) ranked (upper bound ↑, convergence
-    time p90 ↑, worst margin ↓, effort ↑) with a ``recommended`` column, and the rule used.
+    time ↑, margin ↓, effort ↑: each by its tolerance bound, then its point estimate) with a
+    ``recommended`` column, and the rule used.
 
     Recommended: the Pareto cells without any observed failure (k = 0).  If every cell failed
     somewhere, none is recommended (a cell that failed is not a safe choice, however rarely);

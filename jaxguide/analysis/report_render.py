@@ -12,9 +12,9 @@ import pandas as pd
 
 from jaxguide import __version__
 from jaxguide.analysis import distribution_plots as dp
-from jaxguide.analysis import plots
+from jaxguide.analysis import plots, tolerance
 from jaxguide.analysis import report_plots as rp
-from jaxguide.analysis import report_map, report_sensitivity
+from jaxguide.analysis import report_map, report_sensitivity, report_tolerance
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
@@ -23,7 +23,8 @@ SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
 CELL_COLUMNS = ("cell", "n", "k", "method", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper",
                 "rule_of_three", "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median",
-                "t_conv_settled", "t_conv_median", "t_conv_p90")
+                "t_conv_settled", "t_conv_median", "t_conv_p90", "eps_ss_tol", "t_conv_tol",
+                "margin_tol", "effort_tol", "tol_note")
 
 
 def fmt_p(v) -> str:
@@ -134,7 +135,8 @@ def _verdict(doc: Doc, s: ReportSummary) -> None:
     study = (f"**Study** `{run.name}`{f' ({desc})' if desc else ''}: {len(s.df)} engagements in "
              f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
     worst, code = _worst_item(s)
-    items = [study, _rate_item(s), _recommend_item(s), _ss_item(s), worst]
+    items = [study, _rate_item(s), _recommend_item(s), report_tolerance.summary_item(s),
+             _ss_item(s), worst]
     doc.summary([i for i in items if i], _warnings(s), code)
 
 
@@ -186,7 +188,8 @@ def _cells_section(doc: Doc, s: ReportSummary) -> None:
           f"1 − β^(1/n); replicate-t / clopper-pearson-pooled / none: non-i.i.d. design, see "
           f"the interval_note in summary.json), rule_of_three = 3/n (i.i.d., k = 0 only); margins, "
           "ε_ss in m; ε_ss over finite engagements; margin_worst = −∞ if a cell has a non-finite "
-          "engagement (its metrics froze at the last finite sample).")
+          "engagement (its metrics froze at the last finite sample); `*_tol`: the tolerance "
+          "bounds (next section), `tol_note` says where one is undefined.")
     doc.table(with_axes(cells, CELL_COLUMNS, s.run.axes), fmt=_p_fmt("rule_of_three"))
 
 
@@ -400,7 +403,13 @@ def _worst_section(doc: Doc, s: ReportSummary) -> None:
 def objective_labels(confidence: float) -> dict:
     """The recommendation's objectives (:data:`jaxguide.analysis.cells.OBJECTIVES`) as the report
     names them, the upper bound at the run's confidence."""
-    return {"upper": f"violation probability, one-sided {rp.fmt_level(confidence)} upper bound (↓)",
+    pct, share = rp.fmt_level(confidence), f"{tolerance.PROPORTION:.0%}"
+    return {"upper": f"violation probability, one-sided {pct} upper bound (↓)",
+            "margin_tol": f"margin min(b − ε, ε + a) that {share} of engagements keep, {pct} "
+                          "lower tolerance bound (m, ↑)",
+            "effort_tol": f"effort ∫J dt of {share} of engagements, {pct} upper tolerance bound (↓)",
+            "t_conv_tol": f"time by which {share} of engagements settle, {pct} upper tolerance "
+                          "bound (s; ∞ if too many never settle; ↓)",
             "margin_worst": "worst margin min(b − ε, ε + a) over the cell (m, ↑)",
             "effort_median": "median effort ∫J dt (↓)",
             "t_conv_p90": "90th-percentile convergence time (s; ∞ if > 10 % never settle; ↓)"}
@@ -413,9 +422,10 @@ def _recommend_section(doc: Doc, s: ReportSummary) -> None:
           + f". Convergence time: {s.conv_note}.")
     doc.p("**Chosen on the same samples that rate it**: the intervals of these cells are "
           "optimistic (selection bias). Use `--holdout N` for an independent check.")
-    doc.p(f"**Recommended**: {rec.rule}, ranked by upper bound, then convergence time "
-          "(p90), worst margin and effort (the order of the table). The rest of the Pareto set trades safety "
-          "for effort or speed.")
+    doc.p(f"**Recommended**: {rec.rule}, ranked by upper bound, then convergence time, margin "
+          "and effort, each by its tolerance bound and then (ties, or the bound undefined in "
+          "every cell) its point estimate (the order of the table). The rest of the Pareto set "
+          "trades safety for effort or speed.")
     doc.table(rec.table, fmt={"upper": fmt_p})
     if len(cells) > 1 and {"upper", "margin_worst"} <= set(cells):
         doc.figure("pareto", "Grid cells in the (upper bound, worst margin) plane; red: the "
@@ -447,6 +457,7 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     _verdict(doc, s)
     _overall_section(doc, s)
     _cells_section(doc, s)
+    report_tolerance.section(doc, s)
     _grid_section(doc, s)
     report_map.section(doc, s.run.dir)     # only when the run directory holds a map
     report_sensitivity.section(doc, s.sensitivity_indices)   # only for a sensitivity study

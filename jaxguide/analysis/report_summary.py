@@ -18,11 +18,11 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
-from jaxguide.analysis import report_sensitivity, stats, tuning
-from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggregate,
-                                     attach_axes, cell_table, interval, nonfinite_mask,
+from jaxguide.analysis import report_sensitivity, stats, tolerance, tuning
+from jaxguide.analysis.cells import (FAILURE_NOTE, IID, Design, aggregate, attach_axes,
+                                     cell_table, interval, nonfinite_mask,
                                      ranked_recommendation, recommend, status_counts,
-                                     worst_engagements)
+                                     used_objectives, worst_engagements)
 from jaxguide.analysis.steady_state import ss_verdict, window_start
 from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.study.rundir import Run
@@ -32,8 +32,9 @@ SENS_TF_MAX = 20.0      # s: the sensitivities use min(tf, this) of flight
 CERTIFY_TARGETS = (1e-2, 1e-3, 1e-4)
 WORST_COLUMNS = ("id", "cell", "status", "margin_min", "eps_min", "eps_max", "t_violation",
                  "eps_ss", "effort")
-RECOMMEND_COLUMNS = ("recommended", "cell", "n", "k", "upper", "margin_worst", "effort_median",
-                     "t_conv_settled", "t_conv_median", "t_conv_p90")
+RECOMMEND_COLUMNS = ("recommended", "cell", "n", "k", "upper", "t_conv_tol", "margin_tol",
+                     "effort_tol", "margin_worst", "effort_median", "t_conv_settled",
+                     "t_conv_median", "t_conv_p90")
 HOLDOUT_COLUMNS = ("n", "k", "n_nonfinite", "method", "p_hat", "ci_lo", "ci_hi", "upper",
                    "margin_worst")
 
@@ -106,7 +107,7 @@ class Worst:
 @dataclasses.dataclass
 class Recommendation:
     mask: np.ndarray            # Pareto mask over the cell table's rows
-    used: list[str]             # the objectives present
+    used: dict[str, str]        # the objectives ranked on (column → min/max)
     ranked: pd.DataFrame        # the Pareto cells, ranked, with a 'recommended' column
     rule: str
     table: pd.DataFrame         # the columns shown
@@ -116,7 +117,7 @@ class Recommendation:
         return self.ranked.loc[self.ranked["recommended"], "cell"].tolist()
 
     def as_dict(self) -> dict:
-        return dict(objectives={c: OBJECTIVES[c] for c in self.used},
+        return dict(objectives=dict(self.used),
                     pareto_cells=self.ranked["cell"].tolist(),
                     recommended_cells=self.recommended_cells,
                     rule=self.rule, table=self.table, selection_note="chosen on the same samples")
@@ -178,6 +179,7 @@ class ReportSummary:
     study_text: str                             # the study file ('' without a study)
     sensitivities: Sensitivities | Failed | None = None     # None: not asked
     holdout: Holdout | Failed | None = None                 # None: not asked
+    tolerance: pd.DataFrame | None = None       # overall tolerance bounds (tolerance.overall_table)
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
@@ -190,7 +192,8 @@ class ReportSummary:
                     worst=dict(groups=[dict(title=g.title, engagements=g.records)
                                        for g in self.worst.groups]),
                     recommendation=self.recommendation.as_dict(),
-                    holdout=None if self.holdout is None else self.holdout.as_dict())
+                    holdout=None if self.holdout is None else self.holdout.as_dict(),
+                    tolerance=self.tolerance)
 
 
 # ====================================================================== convergence time
@@ -354,7 +357,7 @@ def compute_worst(run: Run, df: pd.DataFrame, n: int, rerun: bool, say) -> Worst
 def compute_recommendation(run: Run, cells: pd.DataFrame) -> Recommendation:
     """The Pareto set over the objectives present, ranked, with the recommended cells."""
     mask = recommend(cells)
-    used = [c for c in OBJECTIVES if c in cells and cells[c].notna().any()]
+    used = used_objectives(cells)
     ranked, rule = ranked_recommendation(cells, mask)
     return Recommendation(mask, used, ranked, rule, with_axes(ranked, RECOMMEND_COLUMNS, run.axes))
 
@@ -485,7 +488,8 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         ss=ss_verdict(df, window), window=window,
         worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec,
         sensitivity_indices=report_sensitivity.indices(run.dir), provenance=provenance_rows(run),
-        study_text=study_text(run) if run.study else "")
+        study_text=study_text(run) if run.study else "",
+        tolerance=tolerance.overall_table(df, nonfinite_mask(df), o.confidence, design.sampler))
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells
