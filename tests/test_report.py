@@ -653,3 +653,18 @@ def test_hold_out_runs_cells_of_different_simulator_settings_apart(tmp_path):
     for a, b in zip(together, alone):
         assert len(a) == 4
         pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True))
+
+
+def test_failure_regions_and_tolerance_bounds_in_the_report(built):
+    """Both sections are there; on this small run (36 engagements) each says why it has no
+    numbers: too few failures to locate, and the bounds need n ≥ 59 (NaN, never a number)."""
+    out, _ = built
+    md = (out / "report.md").read_text()
+    assert "Where failures happen" in md and "Tolerance bounds" in md
+    js = json.loads((out / "summary.json").read_text())
+    regions, tol = js["failure_regions"], pd.DataFrame(js["tolerance"])
+    assert regions["rules"] == [] and ("too few failures" in regions["note"]
+                                       or "no region" in regions["note"])
+    assert set(tol["metric"]) >= {"eps_ss", "margin_min", "effort"}
+    assert tol["bound"].isna().all() and (tol["note"] == "needs n ≥ 59").all()
+    assert {"eps_ss_tol", "margin_tol", "effort_tol", "tol_note"} <= set(js["cells"][0])

@@ -14,7 +14,7 @@ from jaxguide import __version__
 from jaxguide.analysis import distribution_plots as dp
 from jaxguide.analysis import plots, tolerance
 from jaxguide.analysis import report_plots as rp
-from jaxguide.analysis import report_map, report_sensitivity, report_tolerance
+from jaxguide.analysis import report_map, report_regions, report_sensitivity, report_tolerance
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
@@ -135,8 +135,8 @@ def _verdict(doc: Doc, s: ReportSummary) -> None:
     study = (f"**Study** `{run.name}`{f' ({desc})' if desc else ''}: {len(s.df)} engagements in "
              f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
     worst, code = _worst_item(s)
-    items = [study, _rate_item(s), _recommend_item(s), report_tolerance.summary_item(s),
-             _ss_item(s), worst]
+    items = [study, _rate_item(s), report_regions.summary_item(s), _recommend_item(s),
+             report_tolerance.summary_item(s), _ss_item(s), worst]
     doc.summary([i for i in items if i], _warnings(s), code)
 
 
@@ -457,6 +457,7 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     _verdict(doc, s)
     _overall_section(doc, s)
     _cells_section(doc, s)
+    report_regions.section(doc, s)
     report_tolerance.section(doc, s)
     _grid_section(doc, s)
     report_map.section(doc, s.run.dir)     # only when the run directory holds a map

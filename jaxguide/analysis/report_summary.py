@@ -19,6 +19,7 @@ import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
 from jaxguide.analysis import report_sensitivity, stats, tolerance, tuning
+from jaxguide.analysis.failure_regions import FailureRegions, run_regions
 from jaxguide.analysis.cells import (FAILURE_NOTE, IID, Design, aggregate, attach_axes,
                                      cell_table, interval, nonfinite_mask,
                                      ranked_recommendation, recommend, status_counts,
@@ -180,6 +181,7 @@ class ReportSummary:
     sensitivities: Sensitivities | Failed | None = None     # None: not asked
     holdout: Holdout | Failed | None = None                 # None: not asked
     tolerance: pd.DataFrame | None = None       # overall tolerance bounds (tolerance.overall_table)
+    failure_regions: FailureRegions | None = None   # where failures concentrate (None: no rows)
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
@@ -193,7 +195,9 @@ class ReportSummary:
                                        for g in self.worst.groups]),
                     recommendation=self.recommendation.as_dict(),
                     holdout=None if self.holdout is None else self.holdout.as_dict(),
-                    tolerance=self.tolerance)
+                    tolerance=self.tolerance,
+                    failure_regions=None if self.failure_regions is None
+                    else self.failure_regions.as_dict())
 
 
 # ====================================================================== convergence time
@@ -489,7 +493,8 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec,
         sensitivity_indices=report_sensitivity.indices(run.dir), provenance=provenance_rows(run),
         study_text=study_text(run) if run.study else "",
-        tolerance=tolerance.overall_table(df, nonfinite_mask(df), o.confidence, design.sampler))
+        tolerance=tolerance.overall_table(df, nonfinite_mask(df), o.confidence, design.sampler),
+        failure_regions=run_regions(run, df, design.sampler, o.confidence) if len(df) else None)
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells

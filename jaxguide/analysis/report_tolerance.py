@@ -17,8 +17,10 @@ STATEMENTS = {"eps_ss": ("ε_ss", "≤", " m"), "t_conv": ("settle within", "", 
 
 def _statement(row) -> str:
     what, rel, unit = STATEMENTS[row["metric"]]
-    value = rp.fmt_value(row["bound"])
-    return f"{what} {rel + ' ' if rel else ''}{value}{unit if math.isfinite(row['bound']) else ''}"
+    text = f"{what} {rel + ' ' if rel else ''}{rp.fmt_value(row['bound'])}"
+    if math.isfinite(row["bound"]):
+        return text + unit
+    return text + (" (too many never settle)" if row["metric"] == "t_conv" else "")
 
 
 def summary_item(s) -> str | None:
