@@ -26,7 +26,7 @@ from scipy import stats as sps
 
 from jaxguide.analysis import cells as C
 from jaxguide.analysis import report_regions, tolerance
-from jaxguide.analysis.failure_regions import run_regions
+from jaxguide.analysis.failure_regions import parsed_study, run_regions
 from jaxguide.study import parse, table
 from jaxguide.study.rundir import load_run
 
@@ -38,7 +38,7 @@ SHOWN = ["cell", "grid.K1", "grid.K2", "k", "upper", "t_conv_p90", "t_conv_tol",
 def regions(run_dir: str) -> None:
     run = load_run(run_dir)
     design = C.Design.of(run.study, run.meta)
-    fr = run_regions(run, run.df, design.sampler)
+    fr = run_regions(run, parsed_study(run), run.df, design.sampler)
     print(f"### Failure regions of `{run.name}` ({len(run.df)} engagements, "
           f"{int(C.status_counts(run.df)[0] + C.status_counts(run.df)[1])} failures; fit "
           f"{fr.n_fit}, held out {fr.n_holdout}; {fr.interval_note or fr.note})\n")

@@ -134,3 +134,32 @@ def test_shipped_correlated_example():
         t = table.expand(study, validate=False).table
     got = sps.spearmanr(t[list(study.correlation.inputs)].to_numpy()).statistic
     np.testing.assert_allclose(got, study.correlation.spearman, atol=4.0 / math.sqrt(len(t)))
+
+
+def test_sweep_refuses_a_bad_matrix_in_one_line(tmp_path, capsys):
+    """The CLI: exit status 2, one line naming the entry, nothing written, nothing traced."""
+    from jaxguide import cli
+
+    raw = dict(copy.deepcopy(RAW), correlation={"inputs": NAMES[:2], "spearman": [[1.0, 0.5],
+                                                                                [0.4, 1.0]]})
+    path = tmp_path / "bad.toml"
+    path.write_text(toml_io.dumps_toml(raw))
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "correlation.spearman[0][1]: 0.5 differs from spearman[1][0]" in err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_report_table_of_requested_and_achieved_correlations():
+    from jaxguide.analysis.report_correlation import correlation_table
+
+    study = parse.load_study(copy.deepcopy(RAW))
+    t = _table(RAW)
+    got = correlation_table(study, t)
+    assert got["inputs"].tolist() == ["r0, theta0", "r0, target.V_T0", "theta0, target.V_T0"]
+    assert got["requested"].tolist() == [0.7, -0.4, -0.2]
+    ref = sps.spearmanr(t[NAMES].to_numpy()).statistic
+    np.testing.assert_allclose(got["achieved"], [ref[0, 1], ref[0, 2], ref[1, 2]], rtol=1e-12)
+    uncorrelated = parse.load_study({k: v for k, v in copy.deepcopy(RAW).items()
+                                     if k != "correlation"})
+    assert correlation_table(uncorrelated, t) is None

@@ -258,13 +258,18 @@ def failure_regions(df: pd.DataFrame, features: list[Feature], sampler: str = "r
                           confidence, note or "exact (Clopper-Pearson) on held-out engagements")
 
 
-def run_regions(run, df: pd.DataFrame, sampler: str,
+def run_regions(run, study, df: pd.DataFrame, sampler: str,
                 confidence: float = stats.DEFAULT_CONFIDENCE) -> FailureRegions:
-    """:func:`failure_regions` of a run (:class:`jaxguide.study.rundir.Run`): its study's
-    dispersions and grid axes as features (the axes only if its study cannot be read)."""
-    try:
-        study = parse_study(run.study) if run.study else None
-    except InputError:
-        study = None
+    """:func:`failure_regions` of a run (:class:`jaxguide.study.rundir.Run`) and its parsed
+    study (None if unreadable: the grid axes only)."""
     n_disp = len(study.dispersions) if study is not None else 0
     return failure_regions(df, features_of(study, run.axes, df), sampler, n_disp, confidence)
+
+
+def parsed_study(run):
+    """The run's study (``study.toml``) parsed, or None if it has none or it no longer
+    parses (a run written by an older jaxguide)."""
+    try:
+        return parse_study(run.study) if run.study else None
+    except InputError:
+        return None

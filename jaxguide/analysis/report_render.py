@@ -14,7 +14,8 @@ from jaxguide import __version__
 from jaxguide.analysis import distribution_plots as dp
 from jaxguide.analysis import plots, tolerance
 from jaxguide.analysis import report_plots as rp
-from jaxguide.analysis import report_map, report_regions, report_sensitivity, report_tolerance
+from jaxguide.analysis import (report_correlation, report_map, report_regions, report_sensitivity,
+                               report_tolerance)
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
@@ -459,6 +460,7 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     _cells_section(doc, s)
     report_regions.section(doc, s)
     report_tolerance.section(doc, s)
+    report_correlation.section(doc, s.correlation)   # only for a study with [correlation]
     _grid_section(doc, s)
     report_map.section(doc, s.run.dir)     # only when the run directory holds a map
     report_sensitivity.section(doc, s.sensitivity_indices)   # only for a sensitivity study

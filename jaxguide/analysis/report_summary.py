@@ -18,8 +18,8 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
-from jaxguide.analysis import report_sensitivity, stats, tolerance, tuning
-from jaxguide.analysis.failure_regions import FailureRegions, run_regions
+from jaxguide.analysis import report_correlation, report_sensitivity, stats, tolerance, tuning
+from jaxguide.analysis.failure_regions import FailureRegions, parsed_study, run_regions
 from jaxguide.analysis.cells import (FAILURE_NOTE, IID, Design, aggregate, attach_axes,
                                      cell_table, interval, nonfinite_mask,
                                      ranked_recommendation, recommend, status_counts,
@@ -182,6 +182,7 @@ class ReportSummary:
     holdout: Holdout | Failed | None = None                 # None: not asked
     tolerance: pd.DataFrame | None = None       # overall tolerance bounds (tolerance.overall_table)
     failure_regions: FailureRegions | None = None   # where failures concentrate (None: no rows)
+    correlation: pd.DataFrame | None = None     # requested vs achieved (None: uncorrelated)
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
@@ -197,7 +198,7 @@ class ReportSummary:
                     holdout=None if self.holdout is None else self.holdout.as_dict(),
                     tolerance=self.tolerance,
                     failure_regions=None if self.failure_regions is None
-                    else self.failure_regions.as_dict())
+                    else self.failure_regions.as_dict(), correlation=self.correlation)
 
 
 # ====================================================================== convergence time
@@ -213,7 +214,8 @@ def with_convergence(run: Run, df: pd.DataFrame, o: ReportOptions, say) -> tuple
     """
     definition = (f"the first time after which |ε| ≤ {o.conv_tol:g}·min(a, b) until the end of "
                   "the run (∞ if it never settles, e.g. a non-finite run); a cell is rated by "
-                  "the 90th percentile over")
+                  f"the time {tolerance.PROPORTION:.0%} of its engagements settle within (its "
+                  "tolerance bound, then the 90th percentile) over")
     if o.conv_tol == SETTLE_BAND and "t_settle" in df:
         return (df.assign(t_conv=pd.to_numeric(df["t_settle"], errors="coerce")),
                 f"for every engagement (the streamed metric t_settle), {definition} its engagements")
@@ -474,7 +476,7 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
     df, conv_note = run.df.copy(), "not computed"
     if o.conv_samples > 0 and len(df):
         df, conv_note = with_convergence(run, df, o, say)
-    design = Design.of(run.study, run.meta)
+    design, study = Design.of(run.study, run.meta), parsed_study(run)
     cells = attach_axes(cell_table(df, confidence=o.confidence, design=design), df, run.axes)
     overall, cert = overall_summary(df, cells, o.confidence, o.target_p, design)
     fig_axes, fcells, pool_note = figure_cells(run, df, cells, o.confidence, design)
@@ -494,7 +496,8 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         sensitivity_indices=report_sensitivity.indices(run.dir), provenance=provenance_rows(run),
         study_text=study_text(run) if run.study else "",
         tolerance=tolerance.overall_table(df, nonfinite_mask(df), o.confidence, design.sampler),
-        failure_regions=run_regions(run, df, design.sampler, o.confidence) if len(df) else None)
+        failure_regions=run_regions(run, study, df, design.sampler, o.confidence) if len(df) else None,
+        correlation=report_correlation.correlation_table(study, df))
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells
