@@ -99,3 +99,19 @@ def test_sensitivity_design_blocks_stay_on_one_side():
     assert (pd.Series(fit).groupby(blocks.to_numpy()).nunique() == 1).all()
     res = fr.failure_regions(df, FEATURES, "saltelli", 4)
     assert "approximate" in res.interval_note
+
+
+def test_an_infinite_grid_value_reads_as_such():
+    """A grid axis a_lat_max = [2, 5, inf]: failures where the limit is 2 m/s^2 read
+    'a_lat_max ≤ 3.5'; where it is unlimited, 'a_lat_max = ∞' (the tree sees a stand-in)."""
+    rng = np.random.default_rng(5)
+    n = 6000
+    df = pd.DataFrame({"grid.a_lat_max": rng.choice([2.0, 5.0, np.inf], n),
+                       "r0": rng.uniform(10.0, 24.0, n), "nonfinite": False})
+    feats = [fr.Feature("grid.a_lat_max", "a_lat_max", " m/s^2"), fr.Feature("r0", "r0", " m")]
+    df["violated"] = df["grid.a_lat_max"] == 2.0
+    assert fr.failure_regions(df, feats).rules[0].text == "a_lat_max ≤ 3.5 m/s^2"
+    df["violated"] = np.isinf(df["grid.a_lat_max"])
+    assert fr.failure_regions(df, feats).rules[0].text == "a_lat_max = ∞"
+    df["violated"] = ~np.isinf(df["grid.a_lat_max"]) & (df["r0"] > 20.0)
+    assert fr.failure_regions(df, feats).rules[0].text == "a_lat_max finite and r0 > 20 m"

@@ -49,11 +49,14 @@ SPLIT_SEED = 0
 
 @dataclasses.dataclass(frozen=True)
 class Feature:
-    """An input the tree may split on: its results column, the name a reader knows, unit."""
+    """An input the tree may split on: its results column, the name a reader knows, unit;
+    ``finite_max``: set where the column holds +∞ (a grid axis such as ``a_lat_max = inf``),
+    which the tree sees as a value above it (a threshold above it reads "= ∞" / "finite")."""
 
     column: str
     name: str
     unit: str
+    finite_max: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +112,8 @@ class FailureRegions:
 
 def _condition_text(c) -> str:
     name, op, value, unit = c
+    if op in ("= ∞", "finite"):
+        return f"{name} {op}" if op == "= ∞" else f"{name} finite"
     if op == "in":
         return f"{value[0]:.3g} < {name} ≤ {value[1]:.3g}{unit}"
     return f"{name} {op} {value:.3g}{unit}"
@@ -191,6 +196,15 @@ def _conditions(lo: dict, hi: dict, features: list[Feature]) -> tuple:
     out = []
     for f in sorted(set(lo) | set(hi)):
         ft = features[f]
+        top = ft.finite_max
+        if top is not None and lo.get(f, -math.inf) >= top:      # above every finite value
+            out.append((ft.name, "= ∞", math.inf, ""))
+            continue
+        if top is not None and hi.get(f, -math.inf) >= top:      # "≤ stand-in": finite
+            hi = {k: v for k, v in hi.items() if k != f}
+            if f not in lo:
+                out.append((ft.name, "finite", math.inf, ""))
+                continue
         if f in lo and f in hi:
             out.append((ft.name, "in", (lo[f], hi[f]), ft.unit))
         elif f in lo:
@@ -212,6 +226,23 @@ def _empty(features, n_fit, n_hold, confidence, note) -> FailureRegions:
                           "", note)
 
 
+def _matrix(df: pd.DataFrame, features: list[Feature]) -> tuple[np.ndarray, list[Feature]]:
+    """The features as a float matrix, +∞ replaced by a stand-in above the column's finite
+    values (the tree needs finite inputs), each such feature marked with its ``finite_max``."""
+    X = df[[f.column for f in features]].to_numpy(dtype=float, copy=True)
+    out = []
+    for j, f in enumerate(features):
+        inf = np.isposinf(X[:, j])
+        if inf.any():
+            finite = X[~inf, j]
+            top = float(finite.max()) if finite.size else 0.0
+            span = float(finite.max() - finite.min()) if finite.size else 1.0
+            X[inf, j] = top + max(span, 1.0)
+            f = dataclasses.replace(f, finite_max=top)
+        out.append(f)
+    return X, out
+
+
 def failure_regions(df: pd.DataFrame, features: list[Feature], sampler: str = "random",
                     n_dispersions: int = 0,
                     confidence: float = stats.DEFAULT_CONFIDENCE) -> FailureRegions:
@@ -225,7 +256,7 @@ def failure_regions(df: pd.DataFrame, features: list[Feature], sampler: str = "r
         return _empty(features, n_fit, n_hold, confidence,
                       f"too few failures to locate: {int(y[fit].sum())} in the fit half "
                       f"(needs >= {MIN_FAILURES})")
-    X = df[[f.column for f in features]].to_numpy(dtype=float)
+    X, features = _matrix(df, features)
     tree = DecisionTreeClassifier(max_depth=MAX_DEPTH, max_leaf_nodes=MAX_LEAVES,
                                   min_samples_leaf=max(1, int(MIN_LEAF_FRACTION * n_fit)),
                                   random_state=SPLIT_SEED).fit(X[fit], y[fit])
