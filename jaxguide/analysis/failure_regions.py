@@ -78,8 +78,9 @@ class Rule:
 
     @property
     def text(self) -> str:
-        """``disturbance.amp_scale > 19.2 and r0 > 22.4 m`` (bounds on one feature merged)."""
-        return " and ".join(_condition_text(c) for c in self.conditions) or "everywhere"
+        """``disturbance.amp_scale > 19.2 and r0 > 22.4 m`` (bounds on one feature merged);
+        ``elsewhere`` for the rest (no condition)."""
+        return " and ".join(_condition_text(c) for c in self.conditions) or "elsewhere"
 
     def as_dict(self) -> dict:
         return dict(rule=self.text, conditions=[list(c) for c in self.conditions],

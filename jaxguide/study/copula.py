@@ -15,6 +15,10 @@ back, u' = Φ(z'); each dispersion then takes u' through its own inverse CDF as
 before.  Marginals are unchanged (z' is standard normal) and the rank
 correlation of the named inputs is ρ_S whatever their distributions (ranks are
 invariant under the monotone inverse CDFs).
+With an LHS or Sobol design the coupled columns keep uniform marginals but lose
+the design's one-dimensional stratification (a rank correlation is what is asked
+for); each randomized replicate stays independent of the others, so the
+replicate intervals of :mod:`jaxguide.analysis.intervals` still hold.
 
 Like every value on the way to the engagement table this is the same on every
 machine: Φ⁻¹ and Φ come from :mod:`jaxguide.study.portable`, ρ_P and L are
