@@ -19,11 +19,11 @@ import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
 from jaxguide.analysis import report_correlation, report_sensitivity, stats, tolerance, tuning
-from jaxguide.analysis.failure_regions import FailureRegions, parsed_study, run_regions
 from jaxguide.analysis.cells import (FAILURE_NOTE, IID, Design, aggregate, attach_axes,
                                      cell_table, interval, nonfinite_mask,
                                      ranked_recommendation, recommend, status_counts,
                                      used_objectives, worst_engagements)
+from jaxguide.analysis.failure_regions import FailureRegions, parsed_study, run_regions
 from jaxguide.analysis.steady_state import ss_verdict, window_start
 from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.study.rundir import Run
