@@ -115,3 +115,11 @@ def test_an_infinite_grid_value_reads_as_such():
     assert fr.failure_regions(df, feats).rules[0].text == "a_lat_max = ∞"
     df["violated"] = ~np.isinf(df["grid.a_lat_max"]) & (df["r0"] > 20.0)
     assert fr.failure_regions(df, feats).rules[0].text == "a_lat_max finite and r0 > 20 m"
+
+
+def test_a_large_fit_half_is_subsampled_the_held_out_half_kept_whole(monkeypatch):
+    monkeypatch.setattr(fr, "MAX_FIT_ROWS", 1500)
+    res = fr.failure_regions(synthetic()[0], FEATURES)
+    assert (res.n_fit, res.n_holdout) == (1500, 3000)
+    assert res.rules[0].fit_n + res.elsewhere.fit_n == 1500
+    assert res.rules[0].n + res.elsewhere.n == 3000 and res.rules[0].p_hat > 0.8

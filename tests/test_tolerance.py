@@ -30,6 +30,14 @@ def test_order_index_is_the_smallest_with_coverage(n, p, gamma):
     assert k == 1 or _coverage(k - 1, n, p) < gamma + 1e-12
 
 
+def test_order_index_is_the_first_k_a_scan_of_the_cdf_finds():
+    """The quantile-started search equals a scan of P(Bin(n, p) ≤ k − 1) over every k."""
+    for n in (1, 5, 28, 29, 59, 137, 1000, 4097):
+        for p, g in ((0.95, 0.95), (0.9, 0.99), (0.5, 0.5), (0.999, 0.95)):
+            ok = np.flatnonzero(sps.binom.cdf(np.arange(n), n, p) >= g)
+            assert tolerance.order_index(n, p, g) == (int(ok[0]) + 1 if ok.size else None)
+
+
 def test_wilks_sample_sizes():
     """p = γ = 0.95: the maximum of 59, the second largest of 93, the third of 124 (Wilks)."""
     assert tolerance.samples_needed(0.95, 0.95) == 59

@@ -45,6 +45,9 @@ CONCENTRATION = 2.0
 #: Fewer failures than this in the fit half: too few to locate.
 MIN_FAILURES = 10
 SPLIT_SEED = 0
+#: The most engagements the tree is fitted on (a seeded subset of a larger fit half: the
+#: rules of a shallow tree do not need more, and CART's cost grows as n log n per level).
+MAX_FIT_ROWS = 200_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,7 +253,13 @@ def failure_regions(df: pd.DataFrame, features: list[Feature], sampler: str = "r
     """The regions of input space where failures concentrate (see the module docstring)."""
     y = np.asarray(failed(df), bool)
     fit = split_halves(df, sampler, n_dispersions)
-    n_fit, n_hold = int(fit.sum()), int((~fit).sum())
+    hold = ~fit
+    if fit.sum() > MAX_FIT_ROWS:
+        keep = np.random.default_rng(SPLIT_SEED).choice(np.flatnonzero(fit), MAX_FIT_ROWS,
+                                                        replace=False)
+        fit = np.zeros_like(fit)
+        fit[keep] = True
+    n_fit, n_hold = int(fit.sum()), int(hold.sum())
     if not features:
         return _empty(features, n_fit, n_hold, confidence, "no dispersed input or grid axis")
     if int(y[fit].sum()) < MIN_FAILURES:
@@ -271,11 +280,11 @@ def failure_regions(df: pd.DataFrame, features: list[Feature], sampler: str = "r
     # failures than its share does not pass)
     lower = 1.0 - stats.upper_bound(n_node - k_node, n_node, confidence)
     concentrated = lower >= CONCENTRATION * y[fit].mean()
-    leaf_fit, leaf_hold = tree.apply(X[fit]), tree.apply(X[~fit])
+    leaf_fit, leaf_hold = tree.apply(X[fit]), tree.apply(X[hold])
     rules, covered_fit, covered_hold = [], np.zeros(n_fit, bool), np.zeros(n_hold, bool)
     for conds, leaves in _regions(tree, _kinds(tree, concentrated), features):
         in_fit, in_hold = np.isin(leaf_fit, leaves), np.isin(leaf_hold, leaves)
-        rules.append(_rule(conds, in_fit, y[fit], in_hold, y[~fit], confidence))
+        rules.append(_rule(conds, in_fit, y[fit], in_hold, y[hold], confidence))
         covered_fit |= in_fit
         covered_hold |= in_hold
     if not rules:
@@ -283,7 +292,7 @@ def failure_regions(df: pd.DataFrame, features: list[Feature], sampler: str = "r
                       f"no region concentrates failures (no leaf at {CONCENTRATION:g}x the overall rate "
                       f"at {confidence:g} confidence)")
     rules.sort(key=lambda r: -r.p_hat if r.n else 0.0)
-    rest = _rule((), ~covered_fit, y[fit], ~covered_hold, y[~fit], confidence)
+    rest = _rule((), ~covered_fit, y[fit], ~covered_hold, y[hold], confidence)
     note = "" if sampler == "random" else (f"approximate: {sampler} rows are not independent, "
                                            "the interval treats them as i.i.d.")
     return FailureRegions(tuple(rules), rest, tuple(f.name for f in features), n_fit, n_hold,

@@ -46,12 +46,22 @@ METRICS = {"eps_ss_tol": Metric("eps_ss", "upper", True),
 
 
 def order_index(n: int, p: float, confidence: float) -> int | None:
-    """The smallest k in 1 … n with P(Bin(n, p) ≤ k − 1) ≥ ``confidence``; None if none."""
+    """The smallest k in 1 … n with P(Bin(n, p) ≤ k − 1) ≥ ``confidence``; None if none.
+
+    Started from scipy's binomial quantile and settled by the CDF itself (the quantile
+    may be one off at a tie), so it costs O(1) CDF calls whatever n.
+    """
     if n < 1:
         return None
-    cdf = _sps.binom.cdf(np.arange(n), n, p)      # P(Bin(n, p) ≤ k − 1) for k = 1 … n
-    ok = np.flatnonzero(cdf >= confidence)
-    return int(ok[0]) + 1 if ok.size else None
+    cdf = lambda j: float(_sps.binom.cdf(j, n, p))   # noqa: E731
+    if cdf(n - 1) < confidence:
+        return None
+    j = min(max(int(_sps.binom.ppf(confidence, n, p)), 0), n - 1)
+    while j > 0 and cdf(j - 1) >= confidence:
+        j -= 1
+    while cdf(j) < confidence:
+        j += 1
+    return j + 1
 
 
 def samples_needed(p: float, confidence: float) -> int:
