@@ -84,8 +84,9 @@ def _step(r, dtype, jit):
     acc = metrics.init(bounds.r_d, bounds, jnp.zeros((), dtype))
     assert not bool(acc.violated)
     fn = jax.jit(metrics.update) if jit else metrics.update
-    return fn(acc, jnp.asarray(0.5, dtype), jnp.asarray(r, dtype), jnp.zeros((), dtype),
-              _command(dtype), bounds, jnp.asarray(0.01, dtype), jnp.asarray(False))
+    z = jnp.zeros((), dtype)
+    return fn(acc, jnp.asarray(0.5, dtype), jnp.asarray(r, dtype), z, _command(dtype), bounds,
+              jnp.asarray(0.01, dtype), jnp.asarray(False), rdot=z, speeds=z + 1, turn=z, K1=z)
 
 
 def _range_cases(dtype):

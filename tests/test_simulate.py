@@ -228,26 +228,61 @@ def test_new_values_do_not_recompile():
 # --------------------------------------------------------------------------- metrics
 
 
+def _hermite_crossing(t0, dt, e0, d0, e1, d1, level):
+    """First root in (0, 1] of the cubic Hermite interpolant of ε minus ``level``, as a time."""
+    h00, h10, h01, h11 = np.array([2, -3, 0, 1]), np.array([1, -2, 1, 0]), np.array([-2, 3, 0, 0]), np.array([1, -1, 0, 0])
+    poly = e0 * h00 + d0 * dt * h10 + e1 * h01 + d1 * dt * h11 - np.array([0, 0, 0, level])
+    roots = [z.real for z in np.roots(poly) if abs(z.imag) < 1e-9 and -1e-9 <= z.real <= 1 + 1e-9]
+    return t0 + dt * min(roots)
+
+
 def trajectory_metrics(traj, p: EngagementParams, cfg: SimConfig):
     """The metric definitions of jaxguide.model.metrics, recomputed from a stride-1 trajectory."""
     a, b, r_d, V_d = (float(x) for x in (p.bounds.a, p.bounds.b, p.bounds.r_d, p.bounds.V_d))
-    r = np.linalg.norm(traj["p_T"] - traj["p_P"], axis=-1)
+    K1, dt = float(p.gains.K1), cfg.dt
+    rel, v_rel = traj["p_T"] - traj["p_P"], traj["v_T"] - traj["v_P"]
+    r = np.linalg.norm(rel, axis=-1)
+    rdot = np.sum(v_rel * rel, axis=-1) / r
     eps = r - r_d
     n = cfg.n_steps
     ss_start = int(round((1 - cfg.ss_fraction) * n))
     out = eps <= -a
     out |= eps >= b
     t = traj["t"]
+    # the run stops at the first sample outside the set: nothing after it counts
+    last = int(out.argmax()) if out.any() else len(t) - 1
+    t, eps, r, rdot = t[:last + 1], eps[:last + 1], r[:last + 1], rdot[:last + 1]
     unsettled = np.flatnonzero(~(np.abs(eps) <= metrics.SETTLE_BAND * min(a, b)))
     t_settle = (np.inf if unsettled.size and unsettled[-1] == len(t) - 1 else
                 t[unsettled[-1] + 1] if unsettled.size else t[0])
+    t_v = np.nan
+    if out.any():
+        t_v = 0.0 if last == 0 else _hermite_crossing(t[-2], dt, eps[-2], rdot[-2], eps[-1], rdot[-1],
+                                                      b if eps[-1] >= b else -a)
+    # step-resolution indicators of the samples k >= 1 (jaxguide.model.metrics.resolution_indicator)
+    margin = np.minimum(b - eps, eps + a)
+    speeds = np.linalg.norm(traj["v_P"][1:last + 1], axis=-1) + np.linalg.norm(traj["v_T"][1:last + 1], axis=-1)
+    jump = np.abs(np.diff(r)) / (metrics.JUMP_TOL * speeds * dt)
+    turn = np.hypot(traj["a_gamma"][1:last + 1], traj["a_chi"][1:last + 1]) / np.linalg.norm(traj["v_P"][:last], axis=-1)
+    turn = np.where(margin[1:] < metrics.NEAR_FRACTION * min(a, b), turn * dt / metrics.TURN_TOL, 0.0)
+    c = np.where(eps[1:] > 0, b, a)
+    slope = K1 * eps[1:] ** 2 * (5 * eps[1:] ** 2 - 3 * c ** 2)
+    rate = dt * np.where(slope > 0, slope / metrics.GROW_EDGE, -slope / metrics.DECAY_EDGE)
+    approach = margin[1:] < metrics.APPROACH_TIME * np.abs(rdot[1:])
+    resolution = np.max(np.where(approach, 0.0, np.maximum.reduce([jump, turn, rate])), initial=0.0)
+    proximity = np.max(np.where(margin[1:] > 0, np.abs(rdot[1:]) * dt / np.where(margin[1:] > 0, margin[1:], 1), 0.0),
+                       initial=0.0)
+    window = np.abs(eps[ss_start + 1:])
+    cmd = slice(1, last + 1)
     return dict(t_settle=t_settle, eps_min=eps.min(), eps_max=eps.max(), eps_final=eps[-1],
-                eps_ss=np.abs(eps[ss_start + 1:]).mean(), margin_min=np.minimum(b - eps, eps + a).min(),
-                r_min=r.min(), violated=out.any(), t_violation=t[out.argmax()] if out.any() else np.nan,
-                v_err_final=np.linalg.norm(traj["v_P"][-1]) - V_d,
-                a_r_peak=np.abs(traj["a_r"][1:]).max(), a_gamma_peak=np.abs(traj["a_gamma"][1:]).max(),
-                a_chi_peak=np.abs(traj["a_chi"][1:]).max(), effort=cfg.dt * traj["J"][1:].sum(),
-                nonfinite=False)
+                eps_ss=window.mean() if window.size else np.nan,
+                eps_ss_max=window.max() if window.size else np.nan,
+                margin_min=margin.min(), r_min=r.min(), violated=bool(out.any()), t_violation=t_v,
+                v_err_final=np.linalg.norm(traj["v_P"][last]) - V_d,
+                a_r_peak=np.abs(traj["a_r"][cmd]).max(), a_gamma_peak=np.abs(traj["a_gamma"][cmd]).max(),
+                a_chi_peak=np.abs(traj["a_chi"][cmd]).max(), effort=dt * traj["J"][cmd].sum(),
+                nonfinite=False, resolution=resolution, unresolved=resolution > 1,
+                proximity=proximity)
 
 
 @pytest.mark.parametrize("case", ["safe", "violating", "settling"])
@@ -270,10 +305,13 @@ def test_streaming_metrics_equal_trajectory_metrics(x64, case):
     np.testing.assert_allclose(traj["t"], np.arange(cfg.n_steps + 1) * cfg.dt, atol=1e-12)
     want = trajectory_metrics(traj, p, cfg)
     assert set(m) == set(metrics.METRIC_NAMES)
-    assert_tree_close(m, want, 1e-12, 1e-12, f"{case} ")
+    assert_tree_close({k: v for k, v in m.items() if k != "t_violation"}, want, 1e-12, 1e-12, f"{case} ")
+    np.testing.assert_allclose(m["t_violation"], want["t_violation"], rtol=0, atol=1e-9)
     assert bool(m["violated"]) == (case == "violating") and not m["nonfinite"]
     if case == "violating":
         assert 0.5 < m["t_violation"] < 1.0 and m["eps_max"] > 9.5 and m["margin_min"] < 0
+        # stopped at the crossing: the state is frozen there, the last record repeats it
+        np.testing.assert_array_equal(traj["p_P"][-1], traj["p_P"][int(np.ceil(m["t_violation"] / 0.01))])
     assert np.isfinite(m["t_settle"]) == (case == "settling"), m["t_settle"]
     # the trajectory-free run (save_stride None) and a stride that does not divide n_steps agree
     for stride in (None, 7):

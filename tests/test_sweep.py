@@ -326,8 +326,13 @@ def test_rerun_errors(run_dir, tmp_path):
 
 
 def test_diverging_engagement_is_recorded_and_sweep_finishes():
+    """K1 = 1000: the fast mode explodes at dt = 0.01 s.  Without refinement the rows are
+    recorded non-finite (inside the set) and the sweep finishes; with it (the default)
+    they are re-simulated at finer steps, where the law is resolved: no numerical failure
+    is left, and the step that decided is recorded."""
     raw = copy.deepcopy(STUDY)
-    raw.update(samples=2, grid={"K1": [0.008, 1000.0]})    # K1 = 1000: RK4 fast mode explodes
+    raw.update(samples=2, grid={"K1": [0.008, 1000.0]})
+    raw["sim"] = {**raw.get("sim", {}), "refine": False}
     df = runner.run_plan(make_plan(raw), chunk=4)
     by = df.groupby("grid.K1")["status"].agg(set)
     assert by.loc[1000.0] == {"nonfinite"}
@@ -335,8 +340,14 @@ def test_diverging_engagement_is_recorded_and_sweep_finishes():
     bad = df[df["status"] == "nonfinite"]
     assert bad["nonfinite"].all() and not bad["ss_bound_holds"].any()
     assert not bad["ss_bound_corrected_holds"].any()
+    assert (bad["verdict_source"] == "unrefined").all()
     s = runner.summarize(df)
     assert s["nonfinite"] == 2 and s["engagements"] == 4
+    raw["sim"]["refine"] = True
+    conv = runner.run_plan(make_plan(raw), chunk=4)
+    fast = conv[conv["grid.K1"] == 1000.0]
+    assert not fast["nonfinite"].any() and (fast["resolved_dt"] < 0.01).all()
+    assert set(fast["verdict_source"]) <= {"resolved", "agreement", "unconverged"}
 
 
 def test_summary_counts_failures_once():

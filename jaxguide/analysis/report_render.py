@@ -18,6 +18,7 @@ from jaxguide.analysis import report_map, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
+from jaxguide.study.runner import CHECK_TOLERANCE
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
@@ -98,6 +99,27 @@ def _ss_item(s: ReportSummary) -> str:
             + f" of the finite engagements where it is defined and evaluated{apart}.")
 
 
+def _verdicts_item(s: ReportSummary) -> str | None:
+    """How the verdicts were decided: converged (with the convergence subsample's bound)
+    or not (``--no-refine``), from :func:`jaxguide.study.runner.verdict_summary`."""
+    v = s.verdicts
+    if not v:
+        return None
+    src, n = v["verdict_sources"], len(s.df)
+    if src.get("unrefined"):
+        return (f"**Verdicts unconverged**: the sweep ran with `--no-refine`; {src['unrefined']} of "
+                f"{n} engagements were decided by one step that does not resolve their dynamics, "
+                "so their verdicts may be the integrator's, not the guidance law's.")
+    refined = sum(c for k, c in src.items() if k not in ("step", "unrefined"))
+    text = (f"**Verdicts converged**: {refined} of {n} engagements re-simulated at finer steps "
+            f"until their verdicts agreed ({src.get('unconverged', 0)} did not by dt/256)")
+    if v["check_n"]:
+        text += (f"; {v['check_changed']} of {v['check_n']} randomly sampled verdicts changed at "
+                 f"dt/10 in float64, ≤ {fmt_p(v['check_upper'])} at "
+                 f"{rp.fmt_level(v['check_confidence'])}")
+    return text + "."
+
+
 def _worst_item(s: ReportSummary) -> tuple[str | None, list[str]]:
     if not s.worst.groups or not s.worst.groups[0].records:
         return None, []
@@ -118,6 +140,10 @@ def _warnings(s: ReportSummary) -> list[str]:
             out.append(f"Warning: the paper's condition on K2 (K2 > sup|Δ|) is not met in "
                        f"{int(bad.sum())} of {len(df)} engagements ({n_cells} cell(s)): the "
                        "barrier guarantee is not proven there.")
+    if s.verdicts.get("check_warning"):
+        out.append(f"Warning: the convergence check's bound on changed verdicts, "
+                   f"{fmt_p(s.verdicts['check_upper'])}, exceeds the "
+                   f"{fmt_p(CHECK_TOLERANCE)} tolerance: refine the step (sim.dt) and re-run.")
     errors = [("re-simulation", s.worst.rerun_error)]
     errors += [(what, sec.error) for what, sec in (("hold-out", s.holdout),
                                                     ("gain sensitivities", s.sensitivities))
@@ -134,7 +160,7 @@ def _verdict(doc: Doc, s: ReportSummary) -> None:
     study = (f"**Study** `{run.name}`{f' ({desc})' if desc else ''}: {len(s.df)} engagements in "
              f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
     worst, code = _worst_item(s)
-    items = [study, _rate_item(s), _recommend_item(s), _ss_item(s), worst]
+    items = [study, _rate_item(s), _verdicts_item(s), _recommend_item(s), _ss_item(s), worst]
     doc.summary([i for i in items if i], _warnings(s), code)
 
 

@@ -26,6 +26,7 @@ from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggr
 from jaxguide.analysis.steady_state import ss_verdict, window_start
 from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.study.rundir import Run
+from jaxguide.study.runner import verdict_summary
 from jaxguide.study.table import params_from_table
 
 SENS_TF_MAX = 20.0      # s: the sensitivities use min(tf, this) of flight
@@ -178,6 +179,7 @@ class ReportSummary:
     study_text: str                             # the study file ('' without a study)
     sensitivities: Sensitivities | Failed | None = None     # None: not asked
     holdout: Holdout | Failed | None = None                 # None: not asked
+    verdicts: dict = dataclasses.field(default_factory=dict)  # runner.verdict_summary
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
@@ -190,7 +192,8 @@ class ReportSummary:
                     worst=dict(groups=[dict(title=g.title, engagements=g.records)
                                        for g in self.worst.groups]),
                     recommendation=self.recommendation.as_dict(),
-                    holdout=None if self.holdout is None else self.holdout.as_dict())
+                    holdout=None if self.holdout is None else self.holdout.as_dict(),
+                    verdicts=self.verdicts)
 
 
 # ====================================================================== convergence time
@@ -485,7 +488,7 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         ss=ss_verdict(df, window), window=window,
         worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec,
         sensitivity_indices=report_sensitivity.indices(run.dir), provenance=provenance_rows(run),
-        study_text=study_text(run) if run.study else "")
+        study_text=study_text(run) if run.study else "", verdicts=verdict_summary(df))
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells

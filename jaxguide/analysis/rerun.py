@@ -33,6 +33,7 @@ from jaxguide.sim import trajectory
 from jaxguide.sim.draws import engagement_keys
 from jaxguide.sim.trajectory import BOOL_METRICS
 from jaxguide.sim.validation import InputError
+from jaxguide.study import refine
 from jaxguide.study.chunks import SS_COLUMNS
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import RunDir, write_json, x64_enabled
@@ -175,8 +176,12 @@ def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_st
     study = load_study(rd.study)
     df = _sweep_row(rd, meta, eid)
     row = df.iloc[0]
-    params = row_params(df.iloc[[0]])
-    config = dataclasses.replace(study.config(bool(meta["random_inputs"])), save_stride=int(save_stride))
+    # a refined verdict is re-run at the step that decided it (jaxguide.study.refine), its
+    # trajectory recorded on the study's time grid
+    factor = int(round(study.dt / float(row["resolved_dt"]))) if "resolved_dt" in row else 1
+    params = row_params(refine.finer_rows(df.iloc[[0]], factor, study.sets_guidance_period))
+    config = refine.finer(study.config(bool(meta["random_inputs"])), factor)
+    config = dataclasses.replace(config, save_stride=int(save_stride) * factor)
     key = engagement_keys(study.seed, [eid])[0]
     t0 = time.perf_counter()
     m, traj_df = trajectory.run_single(params, config, key=key, warn=False)
@@ -189,6 +194,7 @@ def rerun_sweep_engagement(run_dir, eid: int, out, figures: bool = True, save_st
     doc = {
         "id": eid, "run_dir": str(rd.path), "study": study.name, "seed": study.seed,
         "status": str(row["status"]), "save_stride": int(save_stride), "wall_s": wall,
+        "dt": config.dt, "verdict_source": str(row.get("verdict_source", "step")),
         "metrics": trajectory.jsonable(m),
         "stored": trajectory.jsonable({k: (bool(v) if k in BOOL_METRICS else float(v))
                                        for k, v in stored.items()}),

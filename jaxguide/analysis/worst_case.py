@@ -117,7 +117,7 @@ def rollout(params_soa: EngagementParams, config: SimConfig, temperature: float 
         body = jax.checkpoint(body)
     (inner, lse), _ = jax.lax.scan(body, (carry0, terms(carry0[0])),
                                    jnp.arange(config.n_steps, dtype=jnp.int32))
-    return -T * lse, metrics.finalize(inner[2], bounds)
+    return -T * lse, metrics.finalize(inner[2], bounds, config.dt)
 
 
 @functools.partial(jax.jit, static_argnames=("config", "temperature"))

@@ -1,7 +1,7 @@
 """jaxguide sweep: a Monte Carlo study from the command line.
 
 sweep STUDY.toml --out DIR [--chunk N] [--resume] [--samples N] [--devices N] [--x64]
-      [--scheduler tcp://HOST:PORT]
+      [--scheduler tcp://HOST:PORT] [--no-refine]
     Validate the whole study, expand it into its engagement table and run it
     in fixed-shape chunks (one compile), writing DIR/chunks/*.parquet as it
     goes and DIR/results.parquet, DIR/meta.json, DIR/study.toml.  A progress
@@ -11,6 +11,10 @@ sweep STUDY.toml --out DIR [--chunk N] [--resume] [--samples N] [--devices N] [-
     device (``--devices N``: the first N; on a CPU, one host device per core
     by default); ``--scheduler`` spreads them over a Dask distributed cluster
     instead (one task per missing chunk, same files, same resume).
+    Verdicts are converged by default: engagements the step does not resolve
+    are re-simulated at finer steps (jaxguide.study.refine) and a random
+    subsample is checked at dt/10 in float64; ``--no-refine`` skips both
+    (speed studies: the verdicts are then marked unconverged).
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ def cmd_sweep(args) -> int:
     from jaxguide.study.parse import load_study  # lazy: keeps --help fast
     from jaxguide.study.table import expand  # lazy: keeps --help fast
 
-    st = load_study(args.study, samples=args.samples)
+    st = load_study(args.study, samples=args.samples, refine=False if args.no_refine else None)
     plan = expand(st)
     rundir.check_run_dir(rundir.RunDir(args.out), plan, args.chunk, args.resume)
     if not args.quiet:
@@ -63,6 +67,9 @@ def register(subparsers) -> None:
     p.add_argument("--samples", type=int, default=None, help="override samples per grid cell (default: the study's samples)")
     checks.add_chunk_options(p, "the study's chunk, else 256")
     p.add_argument("--x64", action="store_true", help="float64 (set before JAX starts)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="keep the verdicts of the study's step: no refinement of unresolved "
+                        "engagements, no convergence check (sets sim.refine = false)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress bar or header on stderr (the summary is still printed)")
     p.set_defaults(func=cmd_sweep)

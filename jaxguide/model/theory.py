@@ -3,7 +3,9 @@
 * K2 sufficient condition of Theorem 2 (printed: K2 > |a_max^r| + |a_max^γ| + |a_max^χ|;
   with Δ = a_T·X_L (docs/errata.md item 3) the tighter K2 > sup ||a_T|| suffices).
 * The printed steady-state bound (|Δ| / (max(a, b)² K1 K2))^(1/3) (Section III-B).
-* The fast mode of the sliding dynamics ε̇ = α(ε) (docs/errata.md, "Numerics").
+* The fast mode of the sliding dynamics ε̇ = α(ε) (docs/errata.md, "Numerics"): decaying
+  at up to 0.45 K1 c⁴ inside, growing near the barrier at up to 2 K1 c⁴ (the step-size
+  rule, :func:`initial_step_rate`).
 
 All take NumPy or JAX arrays and broadcast; the bounds on Δ are computed from
 an engagement's own target and disturbance specs.
@@ -63,6 +65,33 @@ def fast_mode_rate(K1, c):
     α'(ε) = −K1 ε² (3c² − 5ε²) is extremal at ε² = 3c²/10.
     """
     return 0.45 * K1 * c**4
+
+
+def barrier_rate(K1, c):
+    """α'(ε) → 2 K1 c⁴ as ε → c: the growth rate of the sliding dynamics at the barrier, s⁻¹.
+
+    α'(ε) = −K1 ε² (3c² − 5ε²) is positive for ε² > 3c²/5: there errors grow, and a step
+    resolves the dynamics only for dt α' ≤ 1 (810 s⁻¹ at K1 = 0.008, b = 15 m: 1.2 ms).
+    """
+    return 2.0 * K1 * c**4
+
+
+def initial_step_rate(K1, a, b, eps0, dt):
+    """dt × the sliding dynamics' worst rate between r_d and ε₀, as a fraction of what a
+    step resolves (> 1: the study's dt cannot resolve these initial conditions).
+
+    On [0, |ε₀|] (c = b above r_d, a below): the decaying side's |α'| (peak 0.45 K1 c⁴ at
+    ε² = 3c²/10) against its sampled stability edge 2, and the growing side's α'(ε₀) > 0
+    (ε₀² > 3c²/5, up to :func:`barrier_rate`) against 1 — the same normalization as the
+    simulator's resolution monitor (:func:`jaxguide.model.metrics.barrier_rate_steps`).
+    """
+    e2 = np.asarray(eps0, dtype=float) ** 2
+    c = np.where(np.asarray(eps0) > 0, b, a)
+    c2 = np.asarray(c, dtype=float) ** 2
+    peak = np.minimum(e2, 0.3 * c2)
+    decaying = K1 * peak * (3 * c2 - 5 * peak)
+    growing = np.maximum(K1 * e2 * (5 * e2 - 3 * c2), 0.0)
+    return dt * np.maximum(decaying / 2.0, growing)
 
 
 def max_stable_step(K1, c, integrator: str = "rk4"):

@@ -91,10 +91,41 @@ def make_step(k0, k1, params: EngagementParams, config: SimConfig):
     return make_kinematic_step(k0, k1, params, config)
 
 
+#: Steps between the early-exit checks of a run without a trajectory (the largest divisor
+#: of n_steps up to this; below :data:`MIN_EXIT_BLOCK` the run has no early exit).
+EXIT_BLOCK, MIN_EXIT_BLOCK = 500, 50
+
+
+def exit_block(n_steps: int) -> int | None:
+    """Steps per early-exit block: the largest divisor of ``n_steps`` ≤ :data:`EXIT_BLOCK`,
+    or None when it is below :data:`MIN_EXIT_BLOCK` (a check every few steps costs more
+    than it saves)."""
+    best = max(d for d in range(1, min(EXIT_BLOCK, n_steps) + 1) if n_steps % d == 0)
+    return best if best >= MIN_EXIT_BLOCK else None
+
+
 def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
-    """The simulator on parameters of any batch shape (3-vectors ``(3, *batch)``)."""
+    """The simulator on parameters of any batch shape (3-vectors ``(3, *batch)``).
+
+    Without a trajectory the scan runs in blocks and ends when every engagement of the
+    batch has stopped (:attr:`jaxguide.model.metrics.Accumulator.stopped`: a stopped
+    run's state and metrics are frozen, so the remaining steps change nothing).
+    """
     dt, n_steps = config.dt, config.n_steps
     carry0, step = make_step(k0, k1, params, config)
+    block_len = None if config.save_stride else exit_block(n_steps)
+    if block_len is not None:
+        def running(c):
+            j, carry = c
+            return (j * block_len < n_steps) & ~jnp.all(carry[2].stopped)
+
+        def advance(c):
+            j, carry = c
+            carry, _ = jax.lax.scan(step, carry, j * block_len + jnp.arange(block_len, dtype=jnp.int32))
+            return j + 1, carry
+
+        _, carry = jax.lax.while_loop(running, advance, (jnp.int32(0), carry0))
+        return metrics.finalize(carry[2], params.bounds, dt), None
     stride = config.save_stride or n_steps
     n_outer = -(-n_steps // stride)
 
@@ -110,7 +141,7 @@ def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
     if config.save_stride:
         first = _record(jnp.zeros_like(params.bounds.r_d), carry0[0], carry0[1])
         traj = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, recs)
-    return metrics.finalize(acc, params.bounds), traj
+    return metrics.finalize(acc, params.bounds, dt), traj
 
 
 def to_soa(params: EngagementParams) -> EngagementParams:

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from jaxguide.model import disturbances, metrics
 from jaxguide.model.engagement import (Actuation, derivatives, geometry, hold_body, initial_state,
                                       project_speed, target_actuation, turning)
-from jaxguide.model.frames import norm
+from jaxguide.model.frames import dot, norm
 from jaxguide.model.guidance import Command, guidance
 from jaxguide.model.params import EngagementParams, SimConfig
 from jaxguide.sim.draws import profile_draw, segment_index, stream_key, uniform_draw
@@ -60,7 +60,8 @@ def initial_carry(params: EngagementParams, config: SimConfig):
     s0 = initial_state(params)
     g0 = geometry(s0)
     cmd0 = guidance(g0.inputs, params.gains, params.bounds, params.limits, config.law)
-    acc0 = metrics.init(g0.inputs.r, params.bounds, g0.inputs.V_P - params.bounds.V_d)
+    acc0 = metrics.init(g0.inputs.r, params.bounds, g0.inputs.V_P - params.bounds.V_d,
+                        g0.inputs.r_dot)
     return s0, cmd0, acc0, jnp.zeros_like(s0.v_P)   # held lateral: set at k = 0 (a guidance instant)
 
 
@@ -124,18 +125,31 @@ def hold_command(k, g, held: Command, params: EngagementParams, config: SimConfi
 
 
 def close_step(k, s, s_next, held: Command, acc, params: EngagementParams, config: SimConfig):
-    """Mask padding steps of a decimated scan and fold the new sample into the metrics."""
+    """Fold the new sample into the metrics; freeze the state once the run has stopped.
+
+    A stopped run (ε left (−a, b), or the state became non-finite:
+    :attr:`jaxguide.model.metrics.Accumulator.stopped`) keeps its state — the
+    law is undefined outside the set — and padding steps of a decimated scan
+    are masked the same way.
+    """
     dt, n_steps = config.dt, config.n_steps
     stride = config.save_stride or n_steps
     active = True
+    keep = acc.stopped
     if -(-n_steps // stride) * stride != n_steps:    # static: only then can a step be inactive
         active = k < n_steps
-        s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), s_next, s)
+        keep = keep | ~active
+    s_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, b, a), s_next, s)
     ss_start = int(round((1.0 - config.ss_fraction) * n_steps))
-    r = norm(s_next.p_T - s_next.p_P)
-    v_err = norm(s_next.v_P) - params.bounds.V_d
-    acc = metrics.update(acc, k * dt + dt, r, v_err, held, params.bounds, dt,
-                         (k + 1) > ss_start, active)
+    rel = s_next.p_T - s_next.p_P
+    r = norm(rel)
+    rdot = dot(s_next.v_T - s_next.v_P, rel) / jnp.where(r > 0, r, 1.0)
+    V_P, V_P0 = norm(s_next.v_P), norm(s.v_P)
+    turn = jnp.sqrt(held.a_gamma * held.a_gamma + held.a_chi * held.a_chi) / jnp.where(
+        V_P0 > 0, V_P0, 1.0)
+    acc = metrics.update(acc, k * dt + dt, r, V_P - params.bounds.V_d, held, params.bounds, dt,
+                         (k + 1) > ss_start, active, rdot=rdot,
+                         speeds=V_P + norm(s_next.v_T), turn=turn, K1=params.gains.K1)
     return s_next, acc
 
 

@@ -138,6 +138,23 @@ def validate(params: EngagementParams, config: SimConfig, warn: bool = True) -> 
                          "SimConfig.random_inputs is False; allowed: set random_inputs=True")
     if warn:
         _warn_guarantees(params)
+        _warn_step(params, config)
+
+
+def _warn_step(params: EngagementParams, config: SimConfig) -> None:
+    """Warn where the study's step cannot resolve the initial conditions (the step-size rule
+    of :func:`jaxguide.model.theory.initial_step_rate`)."""
+    b, init = params.bounds, params.init
+    rate = theory.initial_step_rate(np.asarray(params.gains.K1), np.asarray(b.a), np.asarray(b.b),
+                                    np.asarray(init.r0) - np.asarray(b.r_d), config.dt)
+    bad = np.asarray(rate) > 1.0
+    if np.any(bad):
+        warnings.warn(f"sim.dt: {config.dt:g} s does not resolve the initial conditions of "
+                      f"{int(np.sum(bad))} engagement(s): the sliding dynamics between r_d and "
+                      f"r(0) reach dt*|alpha'| = {np.max(rate):.3g} (step-size rule: dt |alpha'| "
+                      "< 2 decaying, <= 1 growing, up to 2 K1 c^4 at the barrier; "
+                      "theory.initial_step_rate); their verdicts are refined (sim.refine)",
+                      GuaranteeWarning, stacklevel=3)
 
 
 def _warn_guarantees(params: EngagementParams) -> None:

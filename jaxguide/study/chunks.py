@@ -18,9 +18,14 @@
   the native instruction set the results are bitwise independent of chunk
   size, padding, device count and of whether a trajectory is recorded; this
   is tested.
-* **Status.** ``nonfinite`` (the state became NaN/Inf; metrics frozen at the
-  last finite sample), else ``violated`` (ε left (−a, b)), else ``ok``.
-  Nothing raises inside the compiled code; the sweep always finishes.
+* **Status.** ``violated`` (ε left (−a, b); the run stopped at the crossing),
+  ``nonfinite`` (the state became NaN/Inf inside the set; metrics frozen at the last
+  finite sample), else ``ok``.  Nothing raises inside the compiled code; the sweep
+  always finishes.
+* **Converged verdicts** (:mod:`jaxguide.study.refine`): rows the study's step does not
+  resolve are re-simulated at finer steps until their verdict converges
+  (``resolved_dt``, ``verdict_source``), and the convergence subsample's rows carry
+  their verdict at dt/10 in float64 (``check_status``, ``check_t_violation``).
 * **Steady-state columns** (host side, float64, from the engagement's own
   inputs): ``delta_bound`` (:func:`theory.delta_bound`), ``guidance_h``
   (guidance period in s), ``ss_bound_printed`` / ``ss_bound_holds``
@@ -29,7 +34,11 @@
   (printed sum of bounds) and ``k2_condition_met_tight`` (norm bound).
   Holds-columns are False for non-finite engagements, and False where ``eps_ss`` is
   NaN (an empty ε_ss window: the test was not evaluated, which the analysis counts
-  apart, :func:`jaxguide.analysis.cells.ss_evaluated`).
+  apart, :func:`jaxguide.analysis.cells.ss_evaluated`).  The same tests on the
+  window's max |ε| (``eps_ss_max``): ``ss_max_bound_holds``,
+  ``ss_max_bound_corrected_holds``; ``settled_before_ss`` is whether the run settled
+  (``t_settle``) before the window opened, the engagements on which the bound is a
+  steady-state claim.
 
 Both runners use this module: the local one (:mod:`jaxguide.study.runner`)
 and the Dask workers (:mod:`jaxguide.study.dask_runner`).
@@ -51,13 +60,16 @@ from jaxguide.sim import simulate as integrate
 from jaxguide.sim.batching import padded_indices
 from jaxguide.sim.draws import engagement_keys
 from jaxguide.sim.validation import InputError
+from jaxguide.study import refine
 from jaxguide.study.table import Plan, params_from_table
 
-STATUS = ("ok", "violated", "nonfinite")
+STATUS = refine.STATUSES
 SS_COLUMNS = ("delta_bound", "guidance_h", "ss_bound_printed", "ss_bound_holds",
               "ss_bound_corrected", "ss_bound_corrected_holds", "k2_condition_met",
-              "k2_condition_met_tight")
-BOOL_METRICS = ("violated", "nonfinite")
+              "k2_condition_met_tight", "ss_max_bound_holds", "ss_max_bound_corrected_holds",
+              "settled_before_ss")
+BOOL_METRICS = ("violated", "nonfinite", "unresolved")
+VERDICT_COLUMNS = ("resolved_dt", "verdict_source", "check_status", "check_t_violation")
 
 
 # --------------------------------------------------------------------------- compiled chunk
@@ -166,8 +178,7 @@ def derived_columns(rows: pd.DataFrame, metrics: dict, config: SimConfig) -> dic
     """Status and steady-state-bound columns of a block of engagements (host, float64)."""
     hp = params_from_table(rows, host=True)
     nonfinite = np.asarray(metrics["nonfinite"], bool)
-    violated = np.asarray(metrics["violated"], bool)
-    status = np.where(nonfinite, "nonfinite", np.where(violated, "violated", "ok"))
+    status = refine.status_of(metrics)
     g, bd = hp.gains, hp.bounds
     delta = np.asarray(theory.delta_bound(hp), dtype=np.float64)
     h = np.asarray(rows["guidance_period_steps"], dtype=np.float64) * config.dt
@@ -175,9 +186,14 @@ def derived_columns(rows: pd.DataFrame, metrics: dict, config: SimConfig) -> dic
     corrected = np.asarray(theory.ss_bound_corrected(delta, bd.a, bd.b, g.K1, g.K2, g.phi, h),
                            dtype=np.float64)
     eps_ss = np.asarray(metrics["eps_ss"], dtype=np.float64)
+    eps_ss_max = np.asarray(metrics["eps_ss_max"], dtype=np.float64)
     with np.errstate(invalid="ignore"):
         holds = (eps_ss <= printed) & ~nonfinite
         holds_c = (eps_ss <= corrected) & ~nonfinite
+        holds_max = (eps_ss_max <= printed) & ~nonfinite
+        holds_max_c = (eps_ss_max <= corrected) & ~nonfinite
+    ss_start = round((1.0 - config.ss_fraction) * config.n_steps) * config.dt
+    settled = np.asarray(metrics["t_settle"], dtype=np.float64) <= ss_start
     return {
         "status": status,
         "delta_bound": delta,
@@ -188,18 +204,42 @@ def derived_columns(rows: pd.DataFrame, metrics: dict, config: SimConfig) -> dic
         "ss_bound_corrected_holds": holds_c,
         "k2_condition_met": np.asarray(theory.k2_condition_met(hp, printed=True), bool),
         "k2_condition_met_tight": np.asarray(theory.k2_condition_met(hp, printed=False), bool),
+        "ss_max_bound_holds": holds_max,
+        "ss_max_bound_corrected_holds": holds_max_c,
+        "settled_before_ss": settled & ~nonfinite,
     }
 
 
-def result_frame(rows: pd.DataFrame, metrics: dict, config: SimConfig) -> pd.DataFrame:
-    """Table rows + metrics (as computed: f32 or f64; bools) + derived columns."""
+def result_frame(rows: pd.DataFrame, metrics: dict, config: SimConfig,
+                 verdicts: dict | None = None) -> pd.DataFrame:
+    """Table rows + metrics (as computed: f32 or f64; bools) + derived columns
+    + the verdict columns (:data:`VERDICT_COLUMNS`) when given."""
     out = rows.reset_index(drop=True).copy()
     for name in METRIC_NAMES:
         v = np.asarray(metrics[name])
         out[name] = v.astype(bool) if name in BOOL_METRICS else v
     for k, v in derived_columns(out, metrics, config).items():
         out[k] = v
+    for k, v in (verdicts or {}).items():
+        out[k] = v
     return out
+
+
+def converged_frame(plan: Plan, rows: pd.DataFrame, metrics: dict, device=None) -> pd.DataFrame:
+    """:func:`result_frame` of rows simulated at the study's step, with their verdicts
+    converged (:func:`jaxguide.study.refine.converge`) and the convergence subsample's
+    checks (:func:`jaxguide.study.refine.check_columns`; empty with ``refine = false``)."""
+    st, cfg = plan.study, plan.config
+    keep = st.sets_guidance_period
+    ref = refine.converge(rows, metrics, cfg, st.seed, keep, refine=st.refine, device=device)
+    if st.refine:
+        checks = refine.check_columns(rows, ref.metrics, cfg, st.seed, st.n_engagements, keep,
+                                      device)
+    else:
+        checks = {"check_status": np.full(len(rows), "", dtype=object),
+                  "check_t_violation": np.full(len(rows), np.nan)}
+    verdicts = {"resolved_dt": ref.resolved_dt, "verdict_source": ref.verdict_source, **checks}
+    return result_frame(rows, ref.metrics, cfg, verdicts)
 
 
 def chunk_bounds(n: int, chunk: int, j: int) -> tuple[int, int]:
@@ -216,4 +256,4 @@ def compute_chunk(plan: Plan, runner: ChunkRunner, chunk: int, j: int) -> pd.Dat
     params = params_from_table(rows)
     m = jax.device_get(runner(np.asarray(rows["id"]), params))
     m = {k: np.asarray(v)[:hi - lo] for k, v in m.items()}
-    return result_frame(table.iloc[idx[:hi - lo]], m, plan.config)
+    return converged_frame(plan, table.iloc[idx[:hi - lo]], m, runner.devices[0])

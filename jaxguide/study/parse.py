@@ -28,6 +28,7 @@ Schema (every key optional unless marked)::
     ss_fraction = 0.2               # trailing fraction averaged into eps_ss
     hold = "inertial"               # "inertial" | "turning" | "body" (SimConfig.hold)
     lag = "vector"                  # lagged plant: "vector" | "component" (SimConfig.lag)
+    refine = true                   # re-simulate unresolved engagements until the verdict converges
 
     [base]
     scenario = "MT"                 # required: "ST" | "CVT" | "MT" (scenarios.paper_scenario)
@@ -98,7 +99,7 @@ SAMPLERS = ("random", "lhs", "sobol") + DESIGNS   # designs: jaxguide.study.desi
 TOP_KEYS = ("name", "description", "seed", "samples", "sampler", "replicates", "chunk",
             "sim", "base", "target", "disturbance", "grid", "dispersion")
 SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion")
-SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag")
+SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag", "refine")
 GRID_SPEC_KEYS = ("linspace", "logspace")
 DEFAULT_CHUNK = 256
 MAX_ENGAGEMENTS = 50_000_000
@@ -425,8 +426,11 @@ def _parse_header(raw: Mapping, name: str, text: str | None) -> Study:
     plant = _get_str(base, "plant", "kinematic", STUDY_PLANTS, "base.")
     family = _get_str(raw.get("target", {}), "family", "scenario", tuple(TARGET_FAMILIES), "target.")
     sim = raw.get("sim", {})
+    refine = sim.get("refine", True)
+    if not isinstance(refine, bool):
+        raise InputError(f"sim.refine: expected true or false, got {refine!r}")
     conventions = dict(hold=_get_str(sim, "hold", "inertial", HOLD_CHOICES, "sim."),
-                       lag=_get_str(sim, "lag", "vector", LAG_CHOICES, "sim."))
+                       lag=_get_str(sim, "lag", "vector", LAG_CHOICES, "sim."), refine=refine)
     return Study(st_name, description, seed, samples, sampler, chunk, tf, dt, integrator, law,
                  ss_fraction, scenario, plant, family, raw=dict(raw), text=text,
                  replicates=replicates, **conventions)
@@ -510,11 +514,13 @@ def parse_study(raw: Mapping, name: str = "study", text: str | None = None) -> S
     return study
 
 
-def load_study(path_or_text: str | Path | Mapping, samples: int | None = None) -> Study:
+def load_study(path_or_text: str | Path | Mapping, samples: int | None = None,
+               refine: bool | None = None) -> Study:
     """Read and check a study: a path to a TOML file, or an already parsed dict.
 
     Args:
         samples: override of the file's ``samples``.
+        refine: override of the file's ``sim.refine`` (``--no-refine``: False).
     """
     if isinstance(path_or_text, Mapping):
         raw, text, name = dict(path_or_text), None, str(path_or_text.get("name", "study"))
@@ -528,4 +534,7 @@ def load_study(path_or_text: str | Path | Mapping, samples: int | None = None) -
         if raw.get("samples") != samples:
             raw["samples"] = samples
             text = None   # the stored copy is regenerated from the dict
+    if refine is not None and raw.get("sim", {}).get("refine", True) != refine:
+        raw["sim"] = {**raw.get("sim", {}), "refine": bool(refine)}
+        text = None
     return parse_study(raw, name=name, text=text)

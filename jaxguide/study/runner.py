@@ -31,12 +31,14 @@ import jax
 import jaxlib
 import numpy as np
 import pandas as pd
+from scipy.stats import beta
 
 from jaxguide import __version__
 from jaxguide.model.metrics import failed, ss_evaluated
 from jaxguide.sim.validation import InputError
 from jaxguide.study import dask_runner
 from jaxguide.study.chunks import ChunkRunner, chunk_bounds, compute_chunk
+from jaxguide.study.refine import SOURCES
 from jaxguide.study.rundir import RunDir, RunDirWarning, file_sha256, open_run_dir, x64_enabled
 from jaxguide.study.table import Plan
 
@@ -313,7 +315,10 @@ def summarize(df: pd.DataFrame) -> dict:
     applicable = df["ss_bound_corrected"].notna() & (status != "nonfinite") & judged
     tight = df["k2_condition_met_tight"].astype(bool) & judged
     frac = lambda s: float(s.mean()) if len(s) else math.nan  # noqa: E731
+    settled = (df["settled_before_ss"].astype(bool) & judged if "settled_before_ss" in df
+               else judged & False)
     return {
+        **verdict_summary(df),
         "engagements": n, "violations": viol, "violation_rate": viol / n if n else math.nan,
         "nonfinite": nonf, "failures": int(failed(df).sum()),
         "worst_margin_min": worst, "worst_margin_id": worst_id,
@@ -325,7 +330,63 @@ def summarize(df: pd.DataFrame) -> dict:
         "k2_condition_met_tight": int(tight.sum()),
         "ss_bound_holds_k2_tight": frac(df.loc[tight, "ss_bound_holds"].astype(bool)),
         "ss_bound_corrected_holds_k2_tight": frac(df.loc[tight, "ss_bound_corrected_holds"].astype(bool)),
+        # the bounds as steady-state claims: on the engagements settled before the window,
+        # for the window's mean |eps| and its max |eps| (one denominator for all four)
+        "ss_settled": int(settled.sum()),
+        **{f"ss_settled_{name}": frac(df.loc[settled, name].astype(bool))
+           for name in ("ss_bound_holds", "ss_max_bound_holds", "ss_bound_corrected_holds",
+                        "ss_max_bound_corrected_holds") if name in df},
     }
+
+
+#: Confidence of the convergence subsample's upper bound on the verdict disagreement.
+CHECK_CONFIDENCE = 0.95
+#: A disagreement bound above this fraction gets a warning (sweep and report).
+CHECK_TOLERANCE = 0.02
+
+
+def verdict_summary(df: pd.DataFrame) -> dict:
+    """How the verdicts were decided (``verdict_source`` counts) and the convergence
+    subsample: rows re-simulated at dt/10 in float64, how many changed status, and the
+    exact one-sided Clopper–Pearson upper bound on that fraction (the subsample is an
+    i.i.d. Bernoulli sample of the study, :func:`jaxguide.study.refine.check_members`)."""
+    if "verdict_source" not in df:
+        return {}
+    sources = df["verdict_source"].astype(str).value_counts()
+    checked = df["check_status"].astype(str) != ""
+    n = int(checked.sum())
+    changed = int((df.loc[checked, "check_status"].astype(str)
+                   != df.loc[checked, "status"].astype(str)).sum())
+    if n == 0:
+        upper = math.nan
+    elif changed == n:
+        upper = 1.0
+    else:
+        upper = float(beta.ppf(CHECK_CONFIDENCE, changed + 1, n - changed))
+    return {"verdict_sources": {k: int(sources.get(k, 0)) for k in SOURCES},
+            "converged": bool(sources.get("unrefined", 0) == 0 and n > 0),
+            "check_n": n, "check_changed": changed, "check_upper": upper,
+            "check_confidence": CHECK_CONFIDENCE,
+            "check_warning": bool(n > 0 and upper > CHECK_TOLERANCE)}
+
+
+def format_verdicts(s: dict) -> list[str]:
+    """The sweep's lines on how its verdicts were decided (:func:`verdict_summary`)."""
+    if "verdict_sources" not in s:
+        return []
+    src = s["verdict_sources"]
+    refined = {k: v for k, v in src.items() if k not in ("step", "unrefined") and v}
+    if src.get("unrefined"):
+        lines = [f"verdicts:           UNCONVERGED (--no-refine): {src['unrefined']} of "
+                 f"{s['engagements']} were decided by one unresolved step"]
+    else:
+        lines = [f"verdicts:           converged: {sum(refined.values())} of {s['engagements']} "
+                 "refined (" + (", ".join(f"{v} {k}" for k, v in refined.items()) or "none") + ")"]
+    if s["check_n"]:
+        lines.append(f"convergence check:  {s['check_changed']} of {s['check_n']} changed at dt/10 "
+                     f"(float64), <= {100 * s['check_upper']:.2g}% at {s['check_confidence']:.0%}"
+                     + (f" -- above the {CHECK_TOLERANCE:.0%} tolerance" if s["check_warning"] else ""))
+    return lines
 
 
 def format_summary(s: dict) -> str:
@@ -345,4 +406,11 @@ def format_summary(s: dict) -> str:
         f"({s['ss_bound_corrected_applicable']})",
         *([f"ss bound not evaluated: {s['ss_not_evaluated']} (empty eps_ss window: "
            "ss_fraction x n_steps < 1)"] if s["ss_not_evaluated"] else []),
+        *([f"ss bound on the {s['ss_settled']} settled before the window: printed holds "
+           f"{pct(s['ss_settled_ss_bound_holds'])} (mean |eps|) / "
+           f"{pct(s['ss_settled_ss_max_bound_holds'])} (max |eps|); corrected "
+           f"{pct(s['ss_settled_ss_bound_corrected_holds'])} / "
+           f"{pct(s['ss_settled_ss_max_bound_corrected_holds'])}"]
+          if s.get("ss_settled_ss_max_bound_holds") is not None else []),
+        *format_verdicts(s),
     ])

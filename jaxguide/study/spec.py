@@ -74,6 +74,7 @@ class Study:
     replicates: int = 1        # independent randomizations of an lhs / sobol design per cell
     hold: str = "inertial"     # [sim] hold: SimConfig.hold
     lag: str = "vector"        # [sim] lag: SimConfig.lag
+    refine: bool = True        # [sim] refine: converged verdicts (jaxguide.study.refine)
 
     @property
     def n_cells(self) -> int:
@@ -82,6 +83,14 @@ class Study:
     @property
     def n_engagements(self) -> int:
         return self.n_cells * self.samples
+
+    @property
+    def sets_guidance_period(self) -> bool:
+        """Whether the study sets ``guidance_dt`` (a sampled-guidance period in seconds,
+        which refining the integration step keeps)."""
+        sources = [s for s, _ in self.fixed] + [a.source for a in self.axes] + \
+            [d.source for d in self.dispersions]
+        return any(s.name == "guidance_dt" for s in sources)
 
     @property
     def grid_names(self) -> list[str]:
@@ -105,7 +114,7 @@ class Study:
         }
         if self.replicates != 1:      # only then: the fingerprints of existing studies stay
             out["replicates"] = self.replicates
-        for key, default in (("hold", "inertial"), ("lag", "vector")):   # likewise
+        for key, default in (("hold", "inertial"), ("lag", "vector"), ("refine", True)):  # likewise
             if getattr(self, key) != default:
                 out["sim"][key] = getattr(self, key)
         return out
