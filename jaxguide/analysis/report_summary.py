@@ -27,6 +27,7 @@ from jaxguide.analysis.failure_regions import FailureRegions, parsed_study, run_
 from jaxguide.analysis.steady_state import ss_verdict, window_start
 from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.study.rundir import Run
+from jaxguide.study.runner import verdict_summary
 from jaxguide.study.table import params_from_table
 
 SENS_TF_MAX = 20.0      # s: the sensitivities use min(tf, this) of flight
@@ -183,6 +184,7 @@ class ReportSummary:
     tolerance: pd.DataFrame | None = None       # overall tolerance bounds (tolerance.overall_table)
     failure_regions: FailureRegions | None = None   # where failures concentrate (None: no rows)
     correlation: pd.DataFrame | None = None     # requested vs achieved (None: uncorrelated)
+    verdicts: dict = dataclasses.field(default_factory=dict)  # runner.verdict_summary
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
@@ -198,7 +200,8 @@ class ReportSummary:
                     holdout=None if self.holdout is None else self.holdout.as_dict(),
                     tolerance=self.tolerance,
                     failure_regions=None if self.failure_regions is None
-                    else self.failure_regions.as_dict(), correlation=self.correlation)
+                    else self.failure_regions.as_dict(), correlation=self.correlation,
+                    verdicts=self.verdicts)
 
 
 # ====================================================================== convergence time
@@ -497,7 +500,7 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         study_text=study_text(run) if run.study else "",
         tolerance=tolerance.overall_table(df, nonfinite_mask(df), o.confidence, design.sampler),
         failure_regions=run_regions(run, study, df, design.sampler, o.confidence) if len(df) else None,
-        correlation=report_correlation.correlation_table(study, df))
+        correlation=report_correlation.correlation_table(study, df), verdicts=verdict_summary(df))
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells
