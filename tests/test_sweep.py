@@ -326,23 +326,20 @@ def test_rerun_errors(run_dir, tmp_path):
 
 
 def test_diverging_engagement_is_recorded_and_sweep_finishes():
-    """K1 = 1000: the fast mode explodes at dt = 0.01 s.  Without refinement the rows are
-    recorded non-finite (inside the set) and the sweep finishes; with it (the default)
-    they are re-simulated at finer steps, where the law is resolved: no numerical failure
-    is left, and the step that decided is recorded."""
+    """K1 = 1000: the fast mode explodes at dt = 0.01 s.  The run leaves the set within a
+    few steps and stops there (a violation, never a non-finite state); the sweep finishes.
+    Without refinement that verdict is the integrator's ("unrefined"); with it (the
+    default) the rows are re-simulated at finer steps and the step that decided is
+    recorded."""
     raw = copy.deepcopy(STUDY)
     raw.update(samples=2, grid={"K1": [0.008, 1000.0]})
     raw["sim"] = {**raw.get("sim", {}), "refine": False}
     df = runner.run_plan(make_plan(raw), chunk=4)
-    by = df.groupby("grid.K1")["status"].agg(set)
-    assert by.loc[1000.0] == {"nonfinite"}
-    assert "nonfinite" not in by.loc[0.008]
-    bad = df[df["status"] == "nonfinite"]
-    assert bad["nonfinite"].all() and not bad["ss_bound_holds"].any()
-    assert not bad["ss_bound_corrected_holds"].any()
-    assert (bad["verdict_source"] == "unrefined").all()
+    fast = df[df["grid.K1"] == 1000.0]
+    assert (fast["status"] == "violated").all() and not df["nonfinite"].any()
+    assert (fast["verdict_source"] == "unrefined").all() and (fast["margin_min"] <= 0).all()
     s = runner.summarize(df)
-    assert s["nonfinite"] == 2 and s["engagements"] == 4
+    assert s["nonfinite"] == 0 and s["engagements"] == 4 and s["violations"] >= 2
     raw["sim"]["refine"] = True
     conv = runner.run_plan(make_plan(raw), chunk=4)
     fast = conv[conv["grid.K1"] == 1000.0]

@@ -36,7 +36,8 @@ from jaxguide.study import table as T
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import Run, load_run
 
-# the first cell starts a hair inside b (r0 = r_d + b − 1e-4): every engagement diverges
+# the first cell starts a hair inside b (r0 = r_d + b − 1e-4): every engagement crosses b
+# (it used to integrate on past the crossing into a non-finite state)
 EDGE = {"name": "edge", "seed": 1, "samples": 4, "sim": {"tf": 5.0, "dt": 0.01},
         "base": {"scenario": "MT"}, "grid": {"r0": [26.9999, 16.97]}}
 
@@ -49,9 +50,13 @@ def edge_df():
 # ------------------------------------------------------------------ one failure definition
 
 def test_grid_view_counts_nonfinite_engagements_as_failures(edge_df):
-    """grid_view's failures are the report's k (metrics.failed), per cell."""
-    df = edge_df
-    assert df.loc[df["cell"] == 0, "nonfinite"].all()        # the case of the issue
+    """grid_view's failures are the report's k (metrics.failed), per cell: violations and
+    non-finite runs alike (one row of the crossing cell marked non-finite here, as a
+    numerical failure inside the set would be)."""
+    df = edge_df.copy()
+    assert (df.loc[df["cell"] == 0, "status"] == "violated").all() and not df["nonfinite"].any()
+    i = df.index[df["cell"] == 0][0]
+    df.loc[i, ["status", "violated", "nonfinite"]] = ["nonfinite", False, True]
     view = api.grid_view(df)
     cells = C.cell_table(df)
     assert view["failures"].tolist() == cells["k"].tolist() == [4, 0]
@@ -59,7 +64,8 @@ def test_grid_view_counts_nonfinite_engagements_as_failures(edge_df):
     assert view["failures"].sum() == int(metrics.failed(df).sum())
     assert view.loc[0, "worst_margin_min"] == -math.inf
     assert view["method"].tolist() == ["clopper-pearson"] * 2
-    assert api.summarize(df)["failures"] == 4               # the sweep's summary too
+    s = api.summarize(df)
+    assert s["failures"] == 4 and s["nonfinite"] == 1 and s["violations"] == 3
 
 
 def test_compared_margin_is_minus_inf_exactly_where_nonfinite():
