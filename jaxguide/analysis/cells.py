@@ -225,26 +225,62 @@ def recommend(cells: pd.DataFrame, objectives: dict[str, str] | None = None) -> 
 _RANKING = (("upper", True), ("t_conv_p90", True), ("margin_worst", False), ("effort_median", True))
 
 
+def settles(cells: pd.DataFrame) -> pd.Series:
+    """Whether each cell settles: its 90th-percentile convergence time is finite (True where
+    the convergence time was not computed: NaN, nothing to decide on)."""
+    if "t_conv_p90" not in cells:
+        return pd.Series(True, index=cells.index)
+    t = pd.to_numeric(cells["t_conv_p90"], errors="coerce")
+    return t.isna() | np.isfinite(t)
+
+
+RECOMMEND_RULE = ("Pareto cells with no failure observed (k = 0) whose 90th-percentile "
+                  "convergence time is finite")
+
+
 def ranked_recommendation(cells: pd.DataFrame, mask=None) -> tuple[pd.DataFrame, str]:
     """The Pareto cells (``mask``, default :func:`recommend`) ranked (upper bound ↑, convergence
     time p90 ↑, worst margin ↓, effort ↑) with a ``recommended`` column, and the rule used.
 
-    Recommended: the Pareto cells without any observed failure (k = 0).  If every cell failed
-    somewhere, none is recommended (a cell that failed is not a safe choice, however rarely);
-    the rule says so and names the least bad Pareto cell, which stays first in the ranking.
+    Recommended: the Pareto cells without any observed failure (k = 0) that settle
+    (:func:`settles`: a cell whose p90 convergence time is ∞ leaves more than 10 % of its
+    engagements unsettled).  If none qualifies, none is recommended; the rule says why and
+    names the least bad Pareto cell, which stays first in the ranking.
     """
     ranked = cells[np.asarray(recommend(cells) if mask is None else mask, bool)].copy()
     order = {c: ascending for c, ascending in _RANKING if c in ranked}
     if order:
         ranked = ranked.sort_values(list(order), ascending=list(order.values()), na_position="last")
-    safe = ranked["k"] == 0
+    safe = (ranked["k"] == 0) & settles(ranked)
     ranked["recommended"] = safe.to_numpy()
     if safe.any():
-        return ranked, "Pareto cells with no failure observed (k = 0)"
+        return ranked, RECOMMEND_RULE
     if not len(ranked):
         return ranked, "no recommendation: no cell to rank"
-    which = ("every cell has" if not (cells["k"] == 0).any()
-             else "every Pareto cell (the failure-free ones are dominated) has")
-    rule = (f"no recommendation: {which} at least one failure (k > 0), so none is safe to "
-            f"recommend; least bad: cell {ranked['cell'].iloc[0]} (ranked first)")
+    if (ranked["k"] == 0).any():
+        which = "every failure-free Pareto cell leaves more than 10 % of its engagements unsettled"
+    elif (cells["k"] == 0).any():
+        which = ("every Pareto cell (the failure-free ones are dominated) has at least one "
+                 "failure (k > 0)")
+    else:
+        which = "every cell has at least one failure (k > 0)"
+    rule = (f"no recommendation: {which}, so none is safe to recommend; least bad: cell "
+            f"{ranked['cell'].iloc[0]} (ranked first)")
     return ranked, rule
+
+
+def with_holdout(ranked: pd.DataFrame, holdout: pd.DataFrame | None) -> pd.DataFrame:
+    """``ranked`` (:func:`ranked_recommendation`) after the hold-out: a recommended cell with a
+    failure in its hold-out (``holdout``: a ``cell`` and a ``k`` column) is not recommended any
+    more; ``holdout n`` / ``holdout k`` / ``holdout upper`` give the hold-out's numbers (NaN:
+    no hold-out)."""
+    out = ranked.copy()
+    for col in ("n", "k", "upper"):
+        out[f"holdout {col}"] = math.nan
+    if holdout is not None and len(holdout):
+        by_cell = holdout.set_index("cell")
+        known = out["cell"].isin(by_cell.index)
+        for col in ("n", "k", "upper"):
+            out.loc[known, f"holdout {col}"] = by_cell.loc[out.loc[known, "cell"], col].to_numpy(float)
+    out["recommended"] = out["recommended"].astype(bool) & ~(out["holdout k"] > 0)
+    return out

@@ -47,7 +47,7 @@ import pandas as pd
 from scipy.special import logsumexp, xlog1py, xlogy
 
 from jaxguide import __version__
-from jaxguide.analysis.resimulate import pin_study
+from jaxguide.analysis.resimulate import CERTIFY_STREAM, fresh_seed, pin_study
 from jaxguide.analysis.stats import clopper_pearson, samples_to_certify
 from jaxguide.model.metrics import failed
 from jaxguide.sim.validation import InputError
@@ -300,7 +300,7 @@ def pinned_raw(study: Study, cell: int | None = None, values: dict | None = None
 def batch_seed(seed: int, b: int) -> int:
     """The seed of batch ``b``: a hash of (seed, b), so batches are independent of each other and
     of the sweep that used ``seed`` itself (fresh samples)."""
-    return int(np.random.SeedSequence([int(seed), 0xCE27, int(b)]).generate_state(1)[0] % 2**31)
+    return fresh_seed(seed, CERTIFY_STREAM, b)
 
 
 # --------------------------------------------------------------------------- the run

@@ -70,20 +70,36 @@ def _rate_item(s: ReportSummary) -> str:
 
 
 def _recommend_item(s: ReportSummary) -> str:
-    cells = s.recommendation.recommended_cells
+    rec = s.recommendation
+    cells = rec.recommended_cells
     if not cells:
-        return f"**No recommended gains**: {s.recommendation.rule}."
-    top = s.cells.loc[s.cells["cell"] == cells[0]].iloc[0]
-    text = (f"**Recommended gains**: cell {int(top['cell'])}{_axes_note(s.run.axes, top)}, "
-            f"{_failures(top['k'])} in {int(top['n'])}, upper bound {fmt_p(top['upper'])} "
-            "(chosen on the same samples: optimistic)")
+        text = f"**No recommended gains**: {rec.rule}."
+        return text + (f" {rec.holdout_note}." if rec.holdout_note else "")
+    top = rec.ranked.loc[rec.ranked["cell"] == cells[0]].iloc[0]
+    text = (f"**Recommended gains**: {_gains(rec, cells[0])}, {_failures(top['k'])} in "
+            f"{int(top['n'])}, upper bound {fmt_p(top['upper'])} (chosen on the same samples: "
+            "optimistic)")
     if isinstance(s.holdout, Failed):
-        return text + f"; the hold-out run failed ({s.holdout.error})."
-    if s.holdout is None or not len(s.holdout.table):
-        return text + "; no hold-out check (`--holdout N`)."
-    h = s.holdout.table.iloc[0]      # the top recommended cell: the hold-out runs them in order
-    return (text + f"; **hold-out** ({int(h['n'])} fresh samples): {_failures(h['k'])}, "
-            f"upper bound {fmt_p(h['upper'])}.")
+        text += f"; the hold-out run failed ({s.holdout.error})"
+    elif pd.notna(top.get("holdout n", math.nan)):
+        text += (f"; **hold-out** ({int(top['holdout n'])} fresh samples): "
+                 f"{_failures(top['holdout k'])}, upper bound {fmt_p(top['holdout upper'])}")
+    else:
+        text += "; no hold-out check (`--holdout N`)"
+    if len(cells) > 1:
+        text += ". Also recommended: " + "; ".join(_gains(rec, c) for c in cells[1:])
+    if rec.holdout_note:
+        text += f". {rec.holdout_note[0].upper()}{rec.holdout_note[1:]}"
+    if rec.next_command:
+        text += (f". The bound {fmt_p(rec.bound)} does not reach the target "
+                 f"{s.options.target_p:g}: certify it with the command below")
+    return text + "."
+
+
+def _gains(rec, cell) -> str:
+    """``K1 = 0.006, K2 = 40 (cell 23)``: a recommended cell by its gains."""
+    g = ", ".join(f"{k} = {rp.fmt_value(v)}" for k, v in rec.gains(cell).items())
+    return f"{g} (cell {int(cell)})" if g else f"cell {int(cell)}"
 
 
 def _ss_item(s: ReportSummary) -> str:
@@ -135,6 +151,8 @@ def _verdict(doc: Doc, s: ReportSummary) -> None:
              f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
     worst, code = _worst_item(s)
     items = [study, _rate_item(s), _recommend_item(s), _ss_item(s), worst]
+    if s.recommendation.next_command:
+        code = [s.recommendation.next_command, *code]
     doc.summary([i for i in items if i], _warnings(s), code)
 
 
@@ -414,8 +432,11 @@ def _recommend_section(doc: Doc, s: ReportSummary) -> None:
     doc.p("**Chosen on the same samples that rate it**: the intervals of these cells are "
           "optimistic (selection bias). Use `--holdout N` for an independent check.")
     doc.p(f"**Recommended**: {rec.rule}, ranked by upper bound, then convergence time "
-          "(p90), worst margin and effort (the order of the table). The rest of the Pareto set trades safety "
+          "(p90), worst margin and effort (the order of the table); a cell with a failure in "
+          "its hold-out is not recommended. The rest of the Pareto set trades safety "
           "for effort or speed.")
+    if rec.holdout_note:
+        doc.p(f"**Hold-out**: {rec.holdout_note}.")
     doc.table(rec.table, fmt={"upper": fmt_p})
     if len(cells) > 1 and {"upper", "margin_worst"} <= set(cells):
         doc.figure("pareto", "Grid cells in the (upper bound, worst margin) plane; red: the "

@@ -20,9 +20,10 @@ import pandas as pd
 from jaxguide.analysis import resimulate as rs
 from jaxguide.analysis import report_sensitivity, stats, tuning
 from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggregate,
+                                     axis_name,
                                      attach_axes, cell_table, interval, nonfinite_mask,
                                      ranked_recommendation, recommend, status_counts,
-                                     worst_engagements)
+                                     with_holdout, worst_engagements)
 from jaxguide.analysis.steady_state import ss_verdict, window_start
 from jaxguide.model.metrics import SETTLE_BAND
 from jaxguide.study.rundir import Run
@@ -32,8 +33,9 @@ SENS_TF_MAX = 20.0      # s: the sensitivities use min(tf, this) of flight
 CERTIFY_TARGETS = (1e-2, 1e-3, 1e-4)
 WORST_COLUMNS = ("id", "cell", "status", "margin_min", "eps_min", "eps_max", "t_violation",
                  "eps_ss", "effort")
-RECOMMEND_COLUMNS = ("recommended", "cell", "n", "k", "upper", "margin_worst", "effort_median",
-                     "t_conv_settled", "t_conv_median", "t_conv_p90")
+RECOMMEND_COLUMNS = ("recommended", "cell", "n", "k", "upper", "holdout n", "holdout k",
+                     "margin_worst", "effort_median", "t_conv_settled", "t_conv_median",
+                     "t_conv_p90")
 HOLDOUT_COLUMNS = ("n", "k", "n_nonfinite", "method", "p_hat", "ci_lo", "ci_hi", "upper",
                    "margin_worst")
 
@@ -77,8 +79,10 @@ class ReportOptions:
     conv_samples: int = 8       # engagements per cell re-simulated for the convergence time
     #                             when not streamed (0: left out of the recommendation)
     conv_tol: float = SETTLE_BAND   # settling band, fraction of min(a, b)
-    holdout_cells: int = 3      # how many of the ranked Pareto cells the hold-out re-runs
-    holdout_seed: int | None = None     # seed of the hold-out (None: the run's seed + 1)
+    holdout_cells: int | None = None    # how many of the ranked recommended cells the
+    #                                     hold-out re-runs (None: every one)
+    holdout_seed: int | None = None     # seed of the hold-out (None: a hash of the run's seed,
+    #                                     resimulate.holdout_seed)
     rerun: bool = True          # re-simulate at all (False: no trajectories, no t_conv)
     sensitivities: bool = True  # gain sensitivities (forward mode, finite differences) of one
     #   engagement of the top recommended cell over min(tf, 20 s); if they fail, a note
@@ -110,16 +114,29 @@ class Recommendation:
     ranked: pd.DataFrame        # the Pareto cells, ranked, with a 'recommended' column
     rule: str
     table: pd.DataFrame         # the columns shown
+    axes: list[str]             # the grid axes (the gains of a cell)
+    holdout_note: str = ""      # what the hold-out changed, or why a recommended cell has none
+    bound: float = math.nan     # the top recommended cell's upper bound (hold-out's if run)
+    next_command: str | None = None     # `jaxguide certify …` when the bound misses target_p
 
     @property
     def recommended_cells(self) -> list:
         return self.ranked.loc[self.ranked["recommended"], "cell"].tolist()
 
+    def gains(self, cell) -> dict:
+        """The grid-axis values (``K1`` → 0.006, …) of a ranked cell."""
+        row = self.ranked.loc[self.ranked["cell"] == cell].iloc[0]
+        return {axis_name(a): float(row[a]) for a in self.axes if a in row}
+
     def as_dict(self) -> dict:
         return dict(objectives={c: OBJECTIVES[c] for c in self.used},
                     pareto_cells=self.ranked["cell"].tolist(),
                     recommended_cells=self.recommended_cells,
-                    rule=self.rule, table=self.table, selection_note="chosen on the same samples")
+                    recommended_gains=[dict(cell=c, **self.gains(c))
+                                       for c in self.recommended_cells],
+                    rule=self.rule, holdout_note=self.holdout_note, bound=self.bound,
+                    next_command=self.next_command, table=self.table,
+                    selection_note="chosen on the same samples")
 
 
 @dataclasses.dataclass
@@ -356,7 +373,55 @@ def compute_recommendation(run: Run, cells: pd.DataFrame) -> Recommendation:
     mask = recommend(cells)
     used = [c for c in OBJECTIVES if c in cells and cells[c].notna().any()]
     ranked, rule = ranked_recommendation(cells, mask)
-    return Recommendation(mask, used, ranked, rule, with_axes(ranked, RECOMMEND_COLUMNS, run.axes))
+    return Recommendation(mask, used, ranked, rule, with_axes(ranked, RECOMMEND_COLUMNS, run.axes),
+                          list(run.axes))
+
+
+def holdout_decides(rec: Recommendation, hold, n_asked: int) -> Recommendation:
+    """``rec`` after the hold-out ``hold`` (:class:`Holdout`, :class:`Failed` or None): a cell
+    that failed its hold-out is recommended no more; ``holdout_note`` says which, and how many
+    recommended cells had no hold-out (``n_asked``: how many the hold-out was asked to run)."""
+    before = rec.recommended_cells
+    table = hold.table if isinstance(hold, Holdout) else None
+    ranked = with_holdout(rec.ranked, table)
+    dropped = [c for c in before if c not in set(ranked.loc[ranked["recommended"], "cell"])]
+    notes = []
+    if dropped:
+        notes.append(f"{len(dropped)} cell(s) failed their hold-out and are not recommended: "
+                     + "; ".join(_gains_text(rec, c) for c in dropped))
+    checked = 0 if table is None else len(table)
+    if before and isinstance(hold, Holdout) and checked < len(before):
+        notes.append(f"{len(before) - checked} of the {len(before)} recommended cells had no "
+                     f"hold-out (--holdout-cells {n_asked}): they rest on the selection run alone")
+    rule = rec.rule
+    if before and not ranked["recommended"].any():
+        rule = "no recommendation: every recommended cell failed its hold-out"
+    return dataclasses.replace(rec, ranked=ranked, rule=rule, holdout_note="; ".join(notes),
+                               table=with_axes(ranked, RECOMMEND_COLUMNS, list(rec.axes)))
+
+
+def with_next_step(run: Run, rec: Recommendation, target_p: float) -> Recommendation:
+    """``rec`` with the top recommended cell's ``bound`` (the hold-out's upper bound where it ran,
+    else the selection run's) and, when that bound does not reach ``target_p``, the
+    ``jaxguide certify`` command that would decide it."""
+    top = rec.recommended_cells[:1]
+    if not top:
+        return rec
+    row = rec.ranked.loc[rec.ranked["cell"] == top[0]].iloc[0]
+    bound = float(row["upper"])
+    if pd.notna(row.get("holdout upper", math.nan)):
+        bound = float(row["holdout upper"])
+    cmd = None
+    if not bound < target_p:
+        cmd = (f"jaxguide certify {run.dir / 'study.toml'} --cell {int(top[0])} "
+               f"--target-p {target_p:g} --out {run.dir / f'certify_cell{int(top[0])}'}")
+    return dataclasses.replace(rec, bound=bound, next_command=cmd)
+
+
+def _gains_text(rec: Recommendation, cell) -> str:
+    """``K1 = 0.006, K2 = 40 (cell 23)``."""
+    g = ", ".join(f"{k} = {v:g}" for k, v in rec.gains(cell).items())
+    return f"{g} (cell {cell})" if g else f"cell {cell}"
 
 
 # ====================================================================== sensitivities
@@ -435,11 +500,12 @@ def compute_sensitivities(run: Run, df: pd.DataFrame, recommended_cells: list, s
 
 def compute_holdout(run: Run, o: ReportOptions, recommended_cells: list, say,
                     run_cells: pd.DataFrame, design: Design = IID) -> Holdout:
-    """``o.holdout`` fresh samples (seed: the run's + 1 unless ``o.holdout_seed``) of the top
-    ``o.holdout_cells`` recommended cells, with exact intervals beside the selection run's bound."""
+    """``o.holdout`` fresh samples (seed: :func:`jaxguide.analysis.resimulate.holdout_seed` of the
+    run's unless ``o.holdout_seed``) of the top ``o.holdout_cells`` recommended cells (None: all),
+    with exact intervals beside the selection run's bound."""
     cells, n = recommended_cells[:o.holdout_cells], o.holdout
-    seed = o.holdout_seed if o.holdout_seed is not None else rs.run_seed(run) + 1
-    say(f"report: hold-out, {n} fresh samples (seed {seed}) for cell(s) {cells}")
+    seed = o.holdout_seed if o.holdout_seed is not None else rs.holdout_seed(rs.run_seed(run))
+    say(f"report: hold-out, {n} fresh samples (seed {seed}) for {len(cells)} recommended cell(s)")
     values = [run.df.loc[run.df["cell"] == cell, run.axes].iloc[0].to_dict() if run.axes else {}
               for cell in cells]
     rows = []
@@ -493,4 +559,7 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
             if o.sensitivities and len(df) else None)
     hold = (_guarded("hold-out", say, compute_holdout, run, o, top, say, cells, design)
             if o.holdout > 0 and top else None)
-    return dataclasses.replace(so_far, sensitivities=sens, holdout=hold)
+    if hold is not None:
+        rec = holdout_decides(rec, hold, o.holdout_cells)
+    rec = with_next_step(run, rec, o.target_p)
+    return dataclasses.replace(so_far, sensitivities=sens, holdout=hold, recommendation=rec)

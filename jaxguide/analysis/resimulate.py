@@ -61,6 +61,23 @@ def run_seed(run: Run) -> int:
     return 0
 
 
+#: the streams of fresh seeds derived from a run's (:func:`fresh_seed`)
+HOLDOUT_STREAM, CERTIFY_STREAM = 0x401D, 0xCE27
+
+
+def fresh_seed(seed: int, stream: int, index: int = 0) -> int:
+    """A seed in [0, 2**31) hashed from (``seed``, ``stream``, ``index``): independent of the run
+    at ``seed`` and of a run at any other study seed (``seed + 1`` included), so fresh samples
+    drawn with it never repeat a sweep's."""
+    return int(np.random.SeedSequence([int(seed), int(stream), int(index)]).generate_state(1)[0]
+               % 2**31)
+
+
+def holdout_seed(seed: int) -> int:
+    """The hold-out's seed for a run at ``seed`` (:func:`fresh_seed`, stream ``HOLDOUT_STREAM``)."""
+    return fresh_seed(seed, HOLDOUT_STREAM)
+
+
 def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_DT,
                   chunk: int = RERUN_CHUNK):
     """Re-simulate engagements (rows of the results table, each with its own key): ``(metrics,

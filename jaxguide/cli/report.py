@@ -12,7 +12,8 @@ def cmd_report(args) -> int:
     for flag, value, lowest in (("--worst", args.worst, 0), ("--holdout", args.holdout, 0),
                                 ("--conv-samples", args.conv_samples, 0),
                                 ("--holdout-cells", args.holdout_cells, 1)):
-        checks.check_int(flag, value, lowest)
+        if value is not None:
+            checks.check_int(flag, value, lowest)
     checks.check_probability("--confidence", args.confidence)
     checks.check_probability("--target-p", args.target_p)
     if args.conv_tol is not None:
@@ -29,12 +30,23 @@ def cmd_report(args) -> int:
         sensitivities=not args.no_sensitivities, fig_format=args.format, figure_helpers=None,
         progress=None if args.quiet else report.PhaseBars(),
         **({} if args.conv_tol is None else {"conv_tol": args.conv_tol}))
-    o, level = summary["overall"], report_plots.fmt_level(args.confidence)
-    print(f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
-          f"{level} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper "
-          f"{o['upper']:.3g}; recommended cells {summary['recommendation']['recommended_cells']} "
-          f"-> {summary['files']['html']}")
+    print(closing_lines(summary, report_plots.fmt_level(args.confidence)))
     return 0
+
+
+def closing_lines(summary: dict, level: str) -> str:
+    """The report's last lines: the failure count and interval, the recommended gains (not cell
+    numbers), the next command when the bound misses the target, the report's path."""
+    o, rec = summary["overall"], summary["recommendation"]
+    gains = "; ".join(", ".join(f"{k} = {v:g}" for k, v in g.items() if k != "cell")
+                      + f" (cell {g['cell']})" for g in rec["recommended_gains"])
+    lines = [f"report: {summary['study']}: {o['k']}/{o['n']} failures, rate {o['p_hat']:.4g}, "
+             f"{level} CI [{o['ci_lo']:.3g}, {o['ci_hi']:.3g}], one-sided upper {o['upper']:.3g}",
+             f"recommended gains: {gains or 'none (' + rec['rule'] + ')'}"]
+    if rec.get("next_command"):
+        lines.append(f"next: {rec['next_command']}")
+    lines.append(f"-> {summary['files']['html']}")
+    return "\n".join(lines)
 
 
 def register(subparsers) -> None:
@@ -51,10 +63,12 @@ def register(subparsers) -> None:
     p.add_argument("--holdout", type=int, default=0, metavar="N",
                    help="run N fresh samples (new seed) for the recommended cells and report "
                         "their intervals separately (default 0: none)")
-    p.add_argument("--holdout-cells", type=int, default=3, metavar="M",
-                   help="how many of the ranked recommended cells the hold-out re-runs")
+    p.add_argument("--holdout-cells", type=int, default=None, metavar="M",
+                   help="how many of the ranked recommended cells the hold-out re-runs "
+                        "(default: every recommended cell)")
     p.add_argument("--holdout-seed", type=int, default=None, metavar="S",
-                   help="seed of the hold-out samples (default: the run's seed + 1)")
+                   help="seed of the hold-out samples (default: a hash of the run's seed, "
+                        "never a seed a sweep would use)")
     p.add_argument("--confidence", type=float, default=0.95, metavar="C",
                    help="confidence level of all intervals")
     p.add_argument("--target-p", type=float, default=1e-3, metavar="P",
