@@ -7,6 +7,7 @@ import json
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from jaxguide.analysis import certify as cf
@@ -126,3 +127,16 @@ def test_cli_certify_end_to_end_and_resume(tmp_path):
     assert cert["study_fingerprint"] == load_study(str(study)).fingerprint()
     assert (out / "batches" / "batch_0000" / "results.parquet").is_file()   # a run directory
     assert main(common + ["--max-samples", "40", "--resume", "--confidence", "0.8"]) == 2
+
+
+def test_certify_draws_iid_whatever_the_studys_sampler(tmp_path):
+    """A Saltelli study's rows are one base point with one coordinate changed each: certify
+    replaces the sampler by i.i.d. random draws and records both in certificate.json."""
+    saltelli = dict(_GRID, sampler="saltelli", samples=3)    # D = 1: N (D + 2) = 3 per cell
+    raw = cf.iid_raw(cf.pinned_raw(load_study(saltelli), cell=0))
+    assert raw["sampler"] == "random" and "replicates" not in cf.iid_raw(dict(raw, replicates=2))
+    cert = cf.run_certification(saltelli, tmp_path / "c", 0.5, 0.9, 6, cell=0, batch=6)
+    assert cert["sampler"] == "random" and cert["study_sampler"] == "saltelli"
+    rows = pd.read_parquet(tmp_path / "c" / "batches" / "batch_0000" / "results.parquet")
+    assert rows["r0"].nunique() == len(rows) == 6          # independent draws, not a design
+    assert "sampler random" in (tmp_path / "c" / "certificate.html").read_text()

@@ -297,6 +297,19 @@ def pinned_raw(study: Study, cell: int | None = None, values: dict | None = None
     return raw
 
 
+#: the sampler certify draws from, whatever the study's: the confidence sequence needs i.i.d.
+#: engagements (a Saltelli or LHS design's rows are not independent draws)
+CERTIFY_SAMPLER = "random"
+
+
+def iid_raw(raw: dict) -> dict:
+    """The study dict drawing i.i.d. random engagements (:data:`CERTIFY_SAMPLER`): its
+    ``sampler`` replaced and its ``replicates`` dropped (they structure a non-i.i.d. design)."""
+    out = {k: v for k, v in raw.items() if k != "replicates"}
+    out["sampler"] = CERTIFY_SAMPLER
+    return out
+
+
 def batch_seed(seed: int, b: int) -> int:
     """The seed of batch ``b``: a hash of (seed, b), so batches are independent of each other and
     of the sweep that used ``seed`` itself (fresh samples)."""
@@ -354,7 +367,7 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     _check(target_p, confidence)
     out = Path(out)
     study = load_study(study_path)
-    raw = pinned_raw(study, cell, values)
+    raw = iid_raw(pinned_raw(study, cell, values))
     seed = study.seed if seed is None else int(seed)
     request = _request(raw, target_p, confidence, max_samples, batch, seed)
     _open(out, request, resume)
@@ -372,7 +385,8 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     gains = {g: float(df[g].iloc[0]) for g in GAIN_COLUMNS if g in df}
     cert = certificate(state, target_p, confidence, max_samples, request, load_study(raw), b, gains)
     # the study file's fingerprint (which study); the request holds the pinned one (which gains)
-    cert.update(study_fingerprint=study.fingerprint(), pinned_fingerprint=request["study_fingerprint"])
+    cert.update(study_fingerprint=study.fingerprint(), pinned_fingerprint=request["study_fingerprint"],
+                sampler=CERTIFY_SAMPLER, study_sampler=study.sampler)
     write_json(out / CERTIFICATE_FILE, cert)
     (out / HTML_FILE).write_text(certificate_html(cert))
     return cert
@@ -419,6 +433,7 @@ def certificate_html(cert: dict) -> str:
             ("fixed-size zero-failure rule", f"{cert['fixed_rule_n']} engagements, no failure"),
             ("method", cert["method"]), ("study", f"{cert['study']} ({cert['study_fingerprint']})"),
             ("seed, batches", f"{cert['seed']}, {cert['batches']} × {cert['batch']}"),
+            ("sampler", f"{cert['sampler']} (i.i.d.; study's: {cert['study_sampler']})"),
             ("code revision", cert["code_revision"] or "unknown"),
             ("jaxguide", cert["jaxguide_version"]), ("created", cert["created"])]
     body = "".join(f"<tr><th>{e(str(a))}</th><td>{e(str(b))}</td></tr>" for a, b in rows)
@@ -431,7 +446,8 @@ p.small{{font-size:.85em;color:#555}}</style></head><body>
 <p><strong>Failure probability {e(claim)}</strong> (failure: ε left (−a, b) or the state became
 non-finite).</p>
 <table>{body}</table>
-<p class="small">The engagements are i.i.d. draws of the study's dispersions for these gains,
+<p class="small">The engagements are i.i.d. draws (sampler {e(cert['sampler'])}; the study's
+own sampler, {e(cert['study_sampler'])}, is not used) of the study's dispersions for these gains,
 looked at after every engagement; the confidence sequence holds at every sample size at once
 (Ville's inequality), so stopping as soon as it excludes the target keeps the error of a
 wrong verdict below {1 - cert['confidence']:.3g}.  The fixed-n Clopper–Pearson interval
