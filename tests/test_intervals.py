@@ -35,7 +35,7 @@ from scipy import stats as sps
 from scipy.optimize import brentq
 
 from jaxguide.analysis import stats
-from jaxguide.analysis.intervals import (RESULT_KEYS, failure_interval, replicate_ids,
+from jaxguide.analysis.intervals import (FEW_PER_REPLICATE, RESULT_KEYS, failure_interval, replicate_ids,
                                          scrambled_design)
 
 REPS, N, R, D = 1000, 200, 10, 3
@@ -97,8 +97,18 @@ def test_clopper_pearson_covers_iid_draws(p):
 @pytest.mark.parametrize("kind", ["lhs", "sobol"])
 def test_replicate_t_covers_randomized_designs(kind, p):
     two, one, width, methods = _coverage(kind, R, "corner", p)
-    assert "replicate-t" in methods
+    # p = 0.05: one failure per replicate of 20, below FEW_PER_REPLICATE: the pooled exact bound
+    assert methods <= {"replicate-t", "clopper-pearson-pooled"}
+    assert ("replicate-t" in methods) == (p * N / R >= FEW_PER_REPLICATE)
     assert two >= T_FLOOR and one >= T_FLOOR_ONE, (kind, p, two, one)
+
+
+@pytest.mark.parametrize("kind", ["lhs", "sobol"])
+def test_few_failures_per_replicate_fall_back_to_the_pooled_bound_which_covers(kind):
+    # p = 0.02: 0.4 failures per replicate; the t bound undercovered here (issue 24: 0.926)
+    two, one, _, methods = _coverage(kind, R, "corner", 0.02)
+    assert methods == {"clopper-pearson-pooled"}
+    assert one >= 0.95 and two >= 0.95, (kind, two, one)
 
 
 @pytest.mark.parametrize("kind", ["lhs", "sobol"])
@@ -177,19 +187,23 @@ def test_space_filling_without_replicates_gives_no_interval(sampler):
 
 
 def test_replicate_t_by_hand():
-    # 4 replicates of 10: 0, 1, 2, 1 failures -> p_r = 0, .1, .2, .1
-    k_r = [0, 1, 2, 1]
-    f = np.concatenate([np.arange(10) < k for k in k_r])
-    out = failure_interval(f, "sobol", replicate_ids(40, 4))
-    p_r = np.array(k_r) / 10
+    # 4 replicates of 40: 4, 6, 8, 6 failures -> p_r = .1, .15, .2, .15 (6 per replicate)
+    k_r = [4, 6, 8, 6]
+    f = np.concatenate([np.arange(40) < k for k in k_r])
+    out = failure_interval(f, "sobol", replicate_ids(160, 4))
+    p_r = np.array(k_r) / 40
     se = p_r.std(ddof=1) / 2
     assert out["method"] == "replicate-t" and not out["certifiable"] and out["replicates"] == 4
-    assert out["p_hat"] == pytest.approx(0.1)
-    assert out["ci_lo"] == 0.0   # 0.1 - 3.18 * 0.041 < 0: clipped
-    assert out["ci_hi"] == pytest.approx(0.1 + sps.t.ppf(0.975, 3) * se)
-    assert out["upper"] == pytest.approx(0.1 + sps.t.ppf(0.95, 3) * se)
+    assert out["p_hat"] == pytest.approx(0.15)
+    assert out["ci_lo"] == pytest.approx(0.15 - sps.t.ppf(0.975, 3) * se)
+    assert out["ci_hi"] == pytest.approx(0.15 + sps.t.ppf(0.975, 3) * se)
+    assert out["upper"] == pytest.approx(0.15 + sps.t.ppf(0.95, 3) * se)
     assert "certification" in out["reason"]
-    assert "per replicate" in out["reason"]   # 1 failure per replicate: t is shaky
+    # 0, 1, 2, 1 failures in replicates of 10: 1 per replicate, the pooled exact bound, said
+    few = failure_interval(np.concatenate([np.arange(10) < k for k in [0, 1, 2, 1]]), "sobol",
+                           replicate_ids(40, 4))
+    assert few["method"] == "clopper-pearson-pooled" and few["upper"] == stats.upper_bound(4, 40)
+    assert "per replicate" in few["reason"] and "pooled count" in few["reason"]
 
 
 def test_all_zero_replicates_give_the_pooled_exact_bound_and_say_so():

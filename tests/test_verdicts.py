@@ -211,9 +211,9 @@ def test_no_certification_claim_from_a_non_iid_design():
 def test_replicate_interval_uses_the_sample_blocks():
     """Cell interval = failure_interval with replicate = sample // (samples / R)."""
     from jaxguide.analysis.intervals import failure_interval, replicate_ids  # noqa: local: test only
-    run = _run("sobol", 4, samples=40, cells=1, fail_p=0.3, seed=3)
+    run = _run("sobol", 4, samples=80, cells=1, fail_p=0.5, seed=3)   # ~10 failures per replicate
     cell = _summary(run)["cells"].iloc[0]
-    ref = failure_interval(metrics.failed(run.df), "sobol", replicate_ids(40, 4))
+    ref = failure_interval(metrics.failed(run.df), "sobol", replicate_ids(80, 4))
     assert cell["method"] == ref["method"] == "replicate-t"
     assert (cell["ci_lo"], cell["ci_hi"], cell["upper"]) == (ref["ci_lo"], ref["ci_hi"], ref["upper"])
 

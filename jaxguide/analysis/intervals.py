@@ -154,7 +154,13 @@ def _replicate_t(f: np.ndarray, r: np.ndarray, sampler: str, confidence: float) 
     R = p_r.size
     if np.all(p_r == p_r[0]):
         # test equality, not s == 0: the float std of equal values need not be 0
-        return _pooled_fallback(f, sampler, R, confidence)
+        return _pooled_fallback(f, sampler, R, confidence, _EQUAL_REASON.format(
+            R=R, sampler=sampler, p=f.sum() / f.size))
+    rare = min(int(f.sum()), f.size - int(f.sum())) / R
+    if rare < FEW_PER_REPLICATE:
+        # skewed p_r: the t bound undercovers (measured 0.926 at nominal 0.95)
+        return _pooled_fallback(f, sampler, R, confidence, _FEW_REASON.format(
+            rare=rare, few=FEW_PER_REPLICATE, R=R))
     mean, s = float(p_r.mean()), float(p_r.std(ddof=1))
     beta = 1.0 - confidence
     se = s / math.sqrt(R)
@@ -162,22 +168,28 @@ def _replicate_t(f: np.ndarray, r: np.ndarray, sampler: str, confidence: float) 
     up = mean + float(_sps.t.ppf(1.0 - beta, R - 1)) * se
     reason = (f"{sampler} draws are not i.i.d.: interval from R = {R} randomized replicates "
               f"(Student t, approximate); no zero-failure certification from this design")
-    rare = min(int(f.sum()), f.size - int(f.sum())) / R
-    if rare < FEW_PER_REPLICATE:
-        # skewed p_r: the t bound then covers less than nominal (tests: ~0.92-0.94 one-sided)
-        reason += (f"; only {rare:.3g} failures (or successes) per replicate on average, "
-                   f"the t bound may cover less than {confidence:g}: use more samples per replicate")
     return _result("replicate-t", f.size, int(f.sum()), mean, max(mean - half, 0.0),
                    min(mean + half, 1.0), min(up, 1.0), False, reason, R, confidence)
 
 
-def _pooled_fallback(f: np.ndarray, sampler: str, R: int, confidence: float) -> dict:
-    """All replicate estimates equal: exact Clopper–Pearson on the pooled count instead.
+_EQUAL_REASON = ("all R = {R} replicate estimates of the {sampler} design are equal (p_r = "
+                 "{p:.4g}), so the t interval would be a point")
+_FEW_REASON = ("only {rare:.3g} failures (or successes) per replicate on average (R = {R}; "
+               "below {few} the replicate estimates are skewed and the t bound covers less "
+               "than nominal)")
+
+
+def _pooled_fallback(f: np.ndarray, sampler: str, R: int, confidence: float, why: str) -> dict:
+    """Exact Clopper–Pearson on the pooled count instead of the t interval, ``why`` said:
+    all replicate estimates equal, or fewer than :data:`FEW_PER_REPLICATE` failures (or
+    successes) per replicate.
 
     With s = 0 the t interval collapses to the point ``p̄``, a 100 %-certain
     claim no finite sample supports.  It is the common case for a safe cell
     (``k_r = 0`` in every replicate), so returning NaN would leave exactly the
-    cells a safety report cares about without a bound.  The pooled binomial
+    cells a safety report cares about without a bound.  With a few failures per
+    replicate the ``p_r`` are right-skewed and the t upper bound undercovers
+    (0.926 measured at nominal 0.95).  The pooled binomial
     bound is exact for i.i.d. draws; LHS is never much worse than i.i.d. (its
     variance is at most n/(n − 1) times the i.i.d. one, Owen 1997) and, for an
     axis-aligned failure set, strictly better, so the bound is conservative in
@@ -187,10 +199,9 @@ def _pooled_fallback(f: np.ndarray, sampler: str, R: int, confidence: float) -> 
     """
     n, k = f.size, int(f.sum())
     lo, hi = clopper_pearson(k, n, confidence)
-    reason = (f"all R = {R} replicate estimates of the {sampler} design are equal (p_r = "
-              f"{k / n:.4g}), so the t interval would be a point: exact Clopper-Pearson bound on "
-              f"the pooled count instead, conservative only under the i.i.d. approximation; "
-              f"no zero-failure certification from this design")
+    reason = (f"{why}: exact Clopper-Pearson bound on the pooled count instead, conservative "
+              f"only under the i.i.d. approximation; no zero-failure certification from this "
+              f"design")
     return _result("clopper-pearson-pooled", n, k, k / n, lo, hi, upper_bound(k, n, confidence),
                    False, reason, R, confidence)
 
