@@ -175,10 +175,13 @@ EDGE = {"seed": 3, "samples": 4, "sampler": "sobol", "sim": {"tf": 1.0},
         "dispersion": {"psi0": {"dist": "normal", "mean": 0.0, "std": 0.3},
                        "theta0": {"dist": "truncnormal", "mean": 0.0, "std": 0.2, "low": -0.5,
                                   "high": 0.5}}}
-FINGERPRINTS = {"actuator_limits": "3ecb8b688f537b60", "autopilot_lag": "5cf38ca2ab8cd364",
-                "default": "ee94d7a702ba19fc", "disturbance_amplitude": "ac02d9828db6ff7f",
-                "gain_grid_k1_k2": "9ef7716f98b2d3eb", "paper_mt_dispersion": "0969fb3ebebefd37",
-                "quadrotor_wind": "192dca1aa14242fe"}
+# Issue 24 gave the LHS studies `replicates` (a valid interval): their fingerprints changed.
+FINGERPRINTS = {"actuator_limits": "04ef2b558919148f", "autopilot_lag": "218f1accc3e9ec44",
+                "default": "ee94d7a702ba19fc", "disturbance_amplitude": "b3eba799f3d0b59f",
+                "gain_grid_k1_k2": "9ef7716f98b2d3eb", "paper_mt_dispersion": "c4f6b8f645ade380",
+                "quadrotor_wind": "97e8f7d7ea2d20b7",
+                "guidance_rate_conventions": "099ca079055aea38",
+                "guidance_rate_exact_sign": "e89ca0aee4c7a475"}
 
 
 def test_fingerprints_are_stable():
@@ -343,3 +346,23 @@ def test_bad_file_and_cli_exit_code(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("jaxguide: error: grid.K2: empty grid axis")
     assert not (tmp_path / "o").exists()
+
+
+def test_every_shipped_sampling_study_reports_a_valid_interval():
+    """Issue 24: a shipped study drawn by LHS has replicates (R >= 2 dividing its samples), so
+    its report prints an interval, never "no interval (needs replicates)"; only the
+    sensitivity design (Sobol indices, not a failure-rate study) has none."""
+    from jaxguide.analysis.cells import Design
+    from jaxguide.analysis.intervals import failure_interval
+    import pandas as pd
+
+    for path in sorted((ROOT / "studies").glob("*.toml")):
+        raw = tomllib.loads(path.read_text())
+        design = Design.of(raw)
+        if design.sampler in ("saltelli", "morris"):
+            continue
+        samples = int(raw["samples"])
+        rows = pd.DataFrame({"sample": np.arange(samples), "violated": np.arange(samples) % 3 == 0,
+                             "nonfinite": False})
+        iv = failure_interval(rows["violated"], design.sampler, design.replicate_ids(rows))
+        assert iv["method"] != "none" and math.isfinite(iv["upper"]), path.name
