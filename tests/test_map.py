@@ -278,6 +278,9 @@ def test_report_has_a_map_section(tiny):
     md = (out / "report.md").read_text()
     assert "Safe-region map" in md and "Bonferroni" in md
     assert res["map"]["verdicts"] == info["verdicts"]
+    assert "expected number of wrongly decided cells" in md and "Family-wise" in md
+    cells = pd.read_parquet(base / "map" / "cells.parquet")
+    assert res["map"]["map_error"]["holm_safe"] == int(cells["safe_family_wise"].sum())
 
 
 def test_rerun_by_id_reproduces_a_map_row(tiny, tmp_path):
@@ -288,3 +291,33 @@ def test_rerun_by_id_reproduces_a_map_row(tiny, tmp_path):
                                  figures=False)
     assert doc["comparison"]["equal"] == "bitwise"
 
+
+
+def test_holm_over_cells_controls_the_map_wide_error_and_per_cell_verdicts_do_not():
+    """Every one of 256 cells has p = P, so any cell called safe is wrong: the per-cell
+    verdicts (error ≤ α each) call some cell safe in most maps, Holm over the possible
+    cells in at most α of them; map_error states the expected number of wrong cells."""
+    P, alpha, trials, n = 0.05, 0.05, 400, 400
+    spec = sm.MapSpec(_axes(), P, confidence=1 - alpha, coarse=16, depth=0, per_look=n, looks=4)
+    assert sm.possible_cells(spec) == 256
+    rng = np.random.default_rng(5)
+    any_cell, any_holm = 0, 0
+    for _ in range(trials):
+        k = rng.binomial(n, P, size=256)
+        frame = pd.DataFrame(dict(k=k, n=n, verdict=[
+            sm.verdict(int(x), n, P, sm.look_confidence(spec))["verdict"] for x in k]))
+        any_cell += (frame["verdict"] == "safe").any()
+        any_holm += sm.holm_safe(spec, frame).any()
+    se = np.sqrt(alpha * (1 - alpha) / trials)
+    assert any_holm / trials <= alpha + 3 * se
+    assert any_cell / trials > 0.5
+    e = sm.map_error(spec, frame)
+    assert e["expected_wrong_max"] == pytest.approx(alpha * e["decided"])
+    assert e["holm_hypotheses"] == 256
+
+
+def test_holm_calls_clearly_safe_cells_safe():
+    spec = sm.MapSpec(_axes(), 0.1, coarse=2, depth=1, per_look=100, looks=2)
+    frame = pd.DataFrame(dict(k=[0, 0, 30, 0], n=[200, 200, 200, 0]))
+    assert sm.possible_cells(spec) == 4 + 16
+    assert sm.holm_safe(spec, frame).tolist() == [True, True, False, False]

@@ -37,6 +37,19 @@ def _error_text(spec: sm.MapSpec, info: dict) -> str:
             "decisions to stop or split.  The error is per cell, not simultaneous over the map.")
 
 
+def _map_wide_text(info: dict) -> str:
+    """The map-wide claim: expected wrong cells and the family-wise safe region."""
+    e = info.get("map_error")
+    if not e:
+        return ""
+    return (f"**Map-wide**: with {e['decided']} decided cells, the expected number of wrongly "
+            f"decided cells is at most {e['expected_wrong_max']:.3g} (α per cell); the cells "
+            "are not a safe region at that level.  Family-wise (Holm's step-down over the "
+            f"{e['holm_hypotheses']} possible cells, level α = {e['alpha']:g}): "
+            f"**{e['holm_safe']} cell(s) safe**, the region a \"safe for every gain in it\" "
+            "claim may use (column `safe_family_wise` of cells.parquet).")
+
+
 def section(doc: Doc, run_dir) -> None:
     """Add the map section to ``doc`` if ``run_dir`` holds a map (else nothing)."""
     if not is_map_dir(run_dir):
@@ -53,6 +66,8 @@ def section(doc: Doc, run_dir) -> None:
           f"{info['engagements']} engagements in {info['rounds']} rounds (stopped at the "
           f"{info['stop']}).  A cell's engagements all use its centre's gains.")
     doc.p(_error_text(spec, info))
+    if _map_wide_text(info):
+        doc.p(_map_wide_text(info))
     doc.figure("safe_region_map", f"Cells coloured by verdict against P = {spec.target_p:g}; "
                "black: the estimated boundary p̂ = P.", safemap_plot.map_figure, spec, cells,
                info["engagements"])

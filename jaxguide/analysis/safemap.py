@@ -22,7 +22,9 @@ those gains and the study's dispersions is below ``P``.
   schedule, P(a cell ever gets the wrong decided verdict) ≤ Σ_j α/looks = α, whatever the
   data-dependent decisions to stop or split (``tests/test_map.py`` checks it against
   sequences of Bernoulli draws, and that a per-look level without the correction fails).
-  The error is per cell, not simultaneous over the map.
+  The error is per cell, not simultaneous over the map: :func:`map_error` states the
+  expected number of wrongly decided cells, and :func:`holm_safe` the cells safe
+  family-wise (Holm over every possible cell), for a claim about the safe region.
 * **Refinement** (:func:`plan_round`): a cell with no look yet gets one; a cell below the
   final depth is split when it is undecided after :data:`SPLIT_AFTER_LOOKS` looks, or when
   an edge-adjacent cell has a different verdict (the boundary runs between them); a cell at
@@ -293,6 +295,60 @@ def refine(spec: MapSpec, look, progress=None) -> tuple[list[Cell], dict]:
         if stop == "budget":
             break
     return cells, dict(rounds=rounds, stop=stop, engagements=used)
+
+
+# --------------------------------------------------------------------------- map-wide error
+
+
+def possible_cells(spec: MapSpec) -> int:
+    """Every cell the refinement could ever look at (each depth's full grid; dense: the final
+    one): a number fixed before any data, the family a map-wide claim is corrected over."""
+    depths = [spec.depth] if spec.dense else range(spec.depth + 1)
+    return int(sum(side(spec, d) ** 2 for d in depths))
+
+
+def safe_p_value(k, n, spec: MapSpec):
+    """The p-value of "p ≥ P" (the cell is not safe) after k failures in n: the binomial
+    P(K ≤ k | n, P), times the looks a cell can have (Bonferroni over looks, as the per-cell
+    verdict): valid whatever look the cell stopped at; 1 where n = 0."""
+    from scipy.stats import binom   # local: the map's only use of scipy.stats
+
+    L = 1 if spec.dense else spec.looks
+    k, n = np.asarray(k, float), np.asarray(n, float)
+    with np.errstate(invalid="ignore"):
+        pv = np.minimum(1.0, L * binom.cdf(k, n, spec.target_p))
+    return np.where(n > 0, pv, 1.0)
+
+
+def holm_safe(spec: MapSpec, frame: pd.DataFrame) -> np.ndarray:
+    """Cells of ``frame`` (``cells.parquet``) safe by Holm's step-down over the
+    :func:`possible_cells` hypotheses "p ≥ P" at level α = 1 − confidence (cells never looked
+    at count with p-value 1): P(any cell called safe has p ≥ P) ≤ α, a claim about the
+    whole safe region, unlike the per-cell verdicts."""
+    alpha, m = 1.0 - spec.confidence, possible_cells(spec)
+    pv = safe_p_value(frame["k"].to_numpy(), frame["n"].to_numpy(), spec)
+    out = np.zeros(len(pv), bool)
+    for rank, i in enumerate(np.argsort(pv, kind="stable")):
+        if pv[i] > alpha / (m - rank):
+            break
+        out[i] = True
+    return out
+
+
+def map_error(spec: MapSpec, frame: pd.DataFrame) -> dict:
+    """What the map's verdicts claim together: ``expected_wrong_max`` (each decided cell is
+    wrong with probability ≤ α, so the expected number of wrongly decided cells is at most α
+    times the decided cells), ``decided``, and the family-wise safe region
+    (:func:`holm_safe`): ``holm_safe`` cells over ``holm_hypotheses`` at level ``alpha``."""
+    alpha = 1.0 - spec.confidence
+    decided = int((frame["verdict"] != "undecided").sum())
+    return dict(alpha=alpha, decided=decided, expected_wrong_max=alpha * decided,
+                per_cell_note="each cell's verdict is wrong with probability at most alpha; "
+                              "the map as a whole is not: expected_wrong_max bounds the "
+                              "expected number of wrong cells",
+                holm_safe=int(holm_safe(spec, frame).sum()), holm_hypotheses=possible_cells(spec),
+                holm_method="holm step-down over every possible cell, p-values Bonferroni "
+                            "over looks")
 
 
 # --------------------------------------------------------------------------- tables

@@ -327,6 +327,7 @@ def run_map(study: Study, spec: sm.MapSpec, out, chunk: int | None = None, resum
 def _finish(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, cells, chunks: _Chunks,
             info: dict) -> dict:
     frame = sm.cell_frame(spec, cells)
+    frame["safe_family_wise"] = sm.holm_safe(spec, frame)
     results = (pd.concat(chunks.frames, ignore_index=True).sort_values("id", kind="stable")
                .reset_index(drop=True) if chunks.frames else pd.DataFrame())
     rd.write_results(results)
@@ -335,7 +336,8 @@ def _finish(rd: RunDir, study: Study, spec: sm.MapSpec, chunk: int, cells, chunk
     summary = {"map": spec.canonical(), **info, "cells": len(frame), "verdicts": counts,
                "resolution": spec.resolution, "look_confidence": sm.look_confidence(
                    spec, 1 if spec.dense else spec.looks), "error_control": (
-                   "single-look" if spec.dense else sm.ERROR_CONTROL)}
+                   "single-look" if spec.dense else sm.ERROR_CONTROL),
+               "map_error": sm.map_error(spec, frame)}
     write_json(rd.path / MAP_JSON, summary)
     safemap_plot.save(safemap_plot.map_figure(spec, frame, info["engagements"]), rd.path / FIGURE)
     meta = {**_meta(study, spec, chunk, "complete"), "n_engagements": len(results),

@@ -2,7 +2,7 @@
 
 map STUDY.toml --axes K1,K2 --target-p P --out DIR [--budget N] [--confidence C]
     [--coarse N] [--depth N] [--per-look N] [--looks N] [--chunk N] [--resume] [--dense]
-    [--compare DENSE_DIR] [--devices N] [--scheduler tcp://HOST:PORT]
+    [--compare DENSE_DIR] [--family-wise] [--devices N] [--scheduler tcp://HOST:PORT]
     Starting from a coarse grid over the two axes (log or linear as the study's axes),
     give every cell i.i.d. engagements in looks and a verdict against P (safe: p < P,
     unsafe: p >= P, undecided; Clopper-Pearson, Bonferroni over a cell's looks, so each
@@ -57,6 +57,14 @@ def cmd_map(args) -> int:
     print(f"map: {info['cells']} cells (safe {v['safe']}, unsafe {v['unsafe']}, undecided "
           f"{v['undecided']}), {info['engagements']} engagements in {info['rounds']} rounds, "
           f"stopped at the {info['stop']}, {info['compiles']} compile(s)")
+    e = info["map_error"]
+    print(f"map error:          each cell's verdict wrong with probability <= {e['alpha']:g}; "
+          f"expected wrongly decided cells <= {e['expected_wrong_max']:.3g} of {e['decided']} "
+          "decided (per cell, not a region claim)")
+    if args.family_wise:
+        print(f"safe region:        {e['holm_safe']} cell(s) safe family-wise (Holm over the "
+              f"{e['holm_hypotheses']} possible cells: P(any of them has p >= "
+              f"{spec.target_p:g}) <= {e['alpha']:g}); column safe_family_wise")
     if args.compare:
         c = safemap_run.compare_dirs(args.out, args.compare)
         print(f"compare: {c['differ']} of {c['cells']} final cells differ from the dense grid "
@@ -87,6 +95,9 @@ def register(subparsers) -> None:
                    help="engagements a cell gets per look (default 100: enough for a cell "
                         "without failure to be safe at P = 0.05 after one look)")
     p.add_argument("--looks", type=int, default=4, help="most looks per cell (default 4)")
+    p.add_argument("--family-wise", action="store_true",
+                   help="also state the safe region family-wise: the cells safe by Holm's "
+                        "step-down over every possible cell (a claim about the whole region)")
     p.add_argument("--dense", action="store_true",
                    help="the dense baseline: every final cell with looks x per-look engagements")
     p.add_argument("--compare", default=None, metavar="DENSE_DIR",
