@@ -25,7 +25,7 @@ import os
 import warnings
 from pathlib import Path
 
-from tqdm.auto import tqdm
+from tqdm.std import tqdm   # a text bar: no widget, so no ipywidgets warning
 
 # warnings as one plain line, as the command line prints them (no source path)
 warnings.formatwarning = lambda msg, cat, *a, **k: f"jaxguide: warning: {{msg}}\\n"
@@ -267,7 +267,7 @@ study = {
         "V_P0": {"dist": "uniform", "low": 6.0, "high": 10.0},
     },
 }
-with tqdm(desc="sweep", unit=" eng") as bar:        # tqdm.auto: a widget in Jupyter
+with tqdm(desc="sweep", unit=" eng") as bar:
     def progress(p):                                  # a jaxguide.study.runner.Progress per chunk
         bar.total = p.total
         bar.set_description("sweep (compiling…)" if p.phase == "compiling" else "sweep")
@@ -279,7 +279,8 @@ One row per engagement.  `status` is `ok`, `violated` (ε left (−a, b)) or `no
 report counts both as failures.  Per grid cell:"""),
     ("code", '''\
 axes = ["grid.K1", "grid.K2"]
-cells = cell_stats.attach_axes(cell_stats.cell_table(df), df, axes)
+# t_conv: the streamed settling time of every engagement, as the report takes it
+cells = cell_stats.attach_axes(cell_stats.cell_table(df.assign(t_conv=df.t_settle)), df, axes)
 cells[["cell", *axes, "n", "k", "p_hat", "ci_lo", "ci_hi", "upper", "margin_worst",
        "eps_ss_median", "eps_ss_p95", "effort_median"]].round(4)'''),
     ("md", """\
@@ -301,38 +302,40 @@ report_plots.plot_cell_heatmap(cells, *axes, "eps_ss_p95", label=r"95th percenti
                                text="{eps_ss_p95:.2g}\\nvs {ss_bound_printed_med:.2g}",
                                title="steady-state error (text: vs the printed bound)")'''),
     ("code", '''\
-report_plots.plot_cell_heatmap(cells, *axes, "effort_median", label=r"median $\\int J\\,dt$",
+report_plots.plot_cell_heatmap(cells, *axes, "effort_median", label="median effort ∫J dt (m/s)",
                                cmap="magma_r", title="control effort")'''),
     ("md", """\
 ## Choosing gains
 
-Pareto set over (violation upper bound ↓, worst margin ↑, median effort ↓); among its
-failure-free cells the one with the smallest upper bound, then the largest worst margin.
-(`jaxguide report` adds a convergence time from re-simulated trajectories.)  The cells are
-**chosen on the same samples that rate them**, so their intervals are optimistic."""),
+The report's own rule (`cell_stats.ranked_recommendation`, printed below): the Pareto set
+over (violation upper bound ↓, worst margin ↑, median effort ↓, 90th-percentile convergence
+time ↓, the streamed `t_settle` of every engagement), ranked; recommended are its cells with
+no failure whose convergence time settles.  The cells are **chosen on the same samples that
+rate them**, so their intervals are optimistic."""),
     ("code", '''\
-objectives = {"upper": "min", "margin_worst": "max", "effort_median": "min"}
-cells["pareto"] = stats.pareto_mask(cells, objectives)
-front = cells[cells.pareto].sort_values(["upper", "margin_worst"], ascending=[True, False])
-display(front[["cell", *axes, "n", "k", "upper", "margin_worst", "effort_median"]].round(4))
-safe = front[front.k == 0]
-choice = (safe if len(safe) else front).iloc[0]
-# a cell that failed is never recommended: without a failure-free cell, the least bad is shown
-print("recommended" if len(safe) else "no recommendation (every Pareto cell failed); least bad",
-      end=": ")
+cells["pareto"] = cell_stats.recommend(cells)
+ranked, rule = cell_stats.ranked_recommendation(cells, cells.pareto.to_numpy())
+display(ranked[["cell", *axes, "n", "k", "upper", "margin_worst", "effort_median",
+                "t_conv_p90", "recommended"]].round(4))
+print("rule:", rule)
+choice = ranked.iloc[0]        # recommended first; without a recommendation the least bad
+print("recommended" if choice.recommended else "no recommendation; least bad", end=": ")
 print(f"K1 = {choice['grid.K1']:g}, K2 = {choice['grid.K2']:g} "
       f"({int(choice.k)}/{int(choice.n)} failures, upper bound {choice.upper:.3g})")
 report_plots.plot_pareto(cells, "upper", "margin_worst", mask=cells.pareto.to_numpy(),
                          x_label="violation upper bound (95 %)", y_label="worst margin (m)")'''),
-    ("md", "## Hold-out check: fresh samples (new seed) for the chosen cell"),
+    ("md", "## Hold-out check: fresh samples (a seed hashed from the study's) for the chosen cell"),
     ("code", '''\
 n_hold = 16 if QUICK else 300
 hold_study = resimulate.pin_study(study, {"K1": choice["grid.K1"], "K2": choice["grid.K2"]},
-                                  samples=n_hold, seed=study["seed"] + 1)
+                                  samples=n_hold, seed=resimulate.holdout_seed(study["seed"]))
 hold = api.run_study(hold_study, out=None)
 s = cell_stats.aggregate(hold)            # the report's statistics of one group of engagements
 print(f"hold-out: {s['k']}/{s['n']} failures, 95 % CI [{s['ci_lo']:.3g}, {s['ci_hi']:.3g}], "
       f"one-sided upper {s['upper']:.3g}")
+after = cell_stats.with_holdout(ranked, pd.DataFrame([dict(cell=choice.cell, **s)]))
+print("still recommended after the hold-out" if after.recommended.iloc[0]
+      else "not recommended: it failed its hold-out")
 print(f"zero-failure samples needed to certify p < 1e-3 at 95 %: {stats.samples_to_certify(1e-3)}")'''),
     ("md", """\
 ## Certification of the tuned gains on fresh samples

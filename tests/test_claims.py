@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from jaxguide.analysis import cells as C
 from jaxguide.analysis import report_summary as RS
@@ -133,3 +134,125 @@ def test_cli_closing_line_names_gains():
     text = closing_lines(s, "95%")
     assert "recommended gains: K1 = " in text and "recommended cells" not in text
     assert "next: jaxguide certify" in text
+
+
+# ------------------------------------------------------------------ one computation per claim
+
+def test_worst_engagement_is_the_worst_violation_and_blowups_are_apart():
+    from jaxguide.analysis.document import Doc
+    from jaxguide.analysis.report_render import _verdict
+    from jaxguide.study.runner import summarize
+
+    run = _run(fail_cells=(1, 2), nonfinite=(7,))
+    run.df["K1"], run.df["a"], run.df["b"] = 0.02, 5.0, 15.0      # 0.45 K1 b^4 dt > 2.785
+    run.meta["dt"] = 0.01
+    s = _summary(run, worst=3)
+    first, nonf = s.worst.groups
+    viol = run.df[(run.df["status"] == "violated")]
+    worst = viol.loc[viol["margin_min"].idxmin()]
+    assert first.records[0]["id"] == int(worst["id"]) == summarize(run.df)["worst_margin_id"]
+    assert all(r["status"] != "nonfinite" for r in first.records)
+    assert [r["id"] for r in nonf.records] == [7]
+    assert "stability edge" in nonf.records[0]["cause"] and "cause" in nonf.table
+    doc = Doc("t", None)
+    _verdict(doc, s)
+    box = " ".join(doc.verdict)
+    assert f"id {int(worst['id'])} (cell" in box and "worst violation" in box
+    assert "**Numerical failures**: 1 of 200" in box and "id 7" in box
+
+
+def test_steady_state_pair_shares_its_denominator():
+    from jaxguide.analysis.report_render import _ss_item
+    from jaxguide.study.runner import summarize
+
+    run = _run()
+    df = run.df
+    df["ss_bound_printed"] = 0.5
+    df["ss_bound_corrected"] = np.where(df["cell"] < 2, 0.6, np.nan)   # defined in half
+    df["ss_bound_holds"] = df["eps_ss"] <= 0.5
+    df["ss_bound_corrected_holds"] = df["eps_ss"] <= 0.6
+    s = _summary(run)
+    text = _ss_item(s)
+    both = df[df["cell"] < 2]
+    assert (f"of the {len(both)} finite engagements where both bounds are defined, the printed "
+            f"bound holds in {both['ss_bound_holds'].mean():.1%} and the corrected bound in "
+            f"{both['ss_bound_corrected_holds'].mean():.1%}") in text
+    assert f"alone holds in {df['ss_bound_holds'].mean():.1%} of the {len(df)}" in text
+    sweep = summarize(df)
+    assert sweep["ss_printed_holds_both"] == s.ss["fractions"]["printed_holds_both"]
+
+
+def test_one_name_for_the_k2_condition():
+    import warnings
+
+    from jaxguide.model import theory
+    from jaxguide.sim.validation import GuaranteeWarning, _warn_guarantees
+    from jaxguide.study.parse import load_study
+    from jaxguide.study.table import expand, params_from_table
+
+    plan = expand(load_study({"name": "k2", "seed": 1, "samples": 1, "sim": {"tf": 1.0},
+                              "base": {"scenario": "MT", "plant": "uncertain", "K2": 1.0}}))
+    params = params_from_table(plan.table, host=True)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        _warn_guarantees(params)
+    msg = str(next(x.message for x in w if issubclass(x.category, GuaranteeWarning)))
+    assert theory.K2_CONDITION in msg
+    assert f"{float(np.max(theory.k2_threshold(params))):.3g} m/s^2" in msg
+
+
+# ------------------------------------------------------------------ a re-runnable main job
+
+def test_sweep_refuses_a_finished_out_before_jax_and_names_the_commands(tmp_path):
+    """The README one-liner run a second time: the sweep's refusal of an --out holding a sweep
+    comes before JAX is imported (no K2 warning, no compile) and prints the commands to use;
+    a foreign non-empty directory is refused there too."""
+    import subprocess
+    import sys
+
+    from test_cli_errors import PROBE   # tests/ is on sys.path (pytest prepends it)
+
+    study = Path(__file__).resolve().parents[1] / "studies" / "default.toml"
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "meta.json").write_text("{}")
+    r = subprocess.run([sys.executable, "-c", PROBE, "sweep", str(study), "--out", str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.stdout.split() == ["nojax", "2"], (r.stdout, r.stderr)
+    line, = r.stderr.strip().splitlines()
+    assert "already holds a sweep" in line and "K2" not in line
+    assert f"jaxguide sweep {study} --out {out} --resume" in line
+    assert f"jaxguide report {out}" in line
+    (out / "meta.json").unlink()
+    (out / "other.txt").write_text("x")
+    r = subprocess.run([sys.executable, "-c", PROBE, "sweep", str(study), "--out", str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.stdout.split() == ["nojax", "2"] and "not a sweep directory" in r.stderr
+
+
+# ------------------------------------------------------------------ sections that mean something
+
+def test_gain_sensitivities_use_the_engagements_own_key():
+    """The derivatives' rollout draws the engagement's random inputs (its own key): its metrics
+    equal the simulator's on that key, and differ from key 0's."""
+    import jax
+
+    from jaxguide.analysis.worst_case import rollout
+    from jaxguide.sim import simulate as integrate
+    from jaxguide.sim.draws import engagement_keys, key_words
+    from jaxguide.study.parse import load_study
+    from jaxguide.study.table import expand, params_from_table
+
+    plan = expand(load_study({
+        "name": "key", "seed": 4, "samples": 3, "sim": {"tf": 4.0, "dt": 0.01},
+        "base": {"scenario": "MT", "plant": "uncertain", "phi": 0.5},
+        "target": {"family": "random_accel", "body_amax": [0.0, 3.0, 3.0], "body_hold": 0.5}}))
+    row = plan.table.iloc[[2]]
+    params = jax.tree_util.tree_map(lambda x: x[0], params_from_table(row))
+    key = engagement_keys(4, row["id"].to_numpy())[0]
+    want, _ = integrate.simulate(key, params, plan.config)
+    _, own = rollout(params, plan.config, checkpoint=False, words=key_words(key))
+    _, key0 = rollout(params, plan.config, checkpoint=False)
+    assert float(own["effort"]) == pytest.approx(float(want["effort"]), rel=1e-6)
+    assert float(own["eps_final"]) == pytest.approx(float(want["eps_final"]), rel=1e-5, abs=1e-6)
+    assert float(key0["effort"]) != pytest.approx(float(want["effort"]), rel=1e-6)

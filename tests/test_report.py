@@ -29,6 +29,7 @@ from jaxguide.analysis import cells as C
 from jaxguide.analysis import distribution_plots
 from jaxguide.analysis import report
 from jaxguide.analysis import report_plots
+from jaxguide.analysis import report_summary
 from jaxguide.analysis import resimulate
 from jaxguide.analysis import stats
 from jaxguide.analysis import tuning
@@ -128,6 +129,11 @@ def test_report_files_and_sections(built, run_dir):
         assert data.startswith(PNG_MAGIC), ref
     # rerun commands for the worst engagements, with the run directory
     assert f"jaxguide rerun {run_dir} --id " in md
+    # the per-cell table: the reader's columns first, every column collapsed and in cells.csv
+    cells_csv = pd.read_csv(out / "cells.csv")
+    assert len(cells_csv) == 6 and {"method", "eps_ss_p95", "upper"} <= set(cells_csv.columns)
+    assert f"Full per-cell table ({len(cells_csv.columns)} columns" in md
+    assert "<details><summary>Full per-cell table" in (out / "report.html").read_text()
     # the summary box counts the recommended cell's failures and the hold-out's in words that agree
     box = md.split("## Summary", 1)[1].split("\n## ", 1)[0]
     counts = re.findall(r"\b(\d+) (failures?)\b", box)
@@ -183,7 +189,7 @@ def test_summary_json_numbers(built, run_dir):
     assert set(rec["recommended_cells"]) <= set(rec["pareto_cells"]) <= set(cells["cell"])
     assert rec["recommended_cells"]
     hold = js["holdout"]
-    assert hold["seed"] == 6 and hold["samples"] == 5 and len(hold["table"]) == 1
+    assert hold["seed"] == resimulate.holdout_seed(5) and hold["samples"] == 5 and len(hold["table"]) == 1
     assert hold["table"][0]["n"] == 5
     # the steady-state verdict counts finite engagements
     ss = js["ss_bound"]
@@ -248,15 +254,20 @@ def test_cli_report(run_dir, tmp_path, capsys):
     assert cli.main(["report", str(empty)]) == 2
 
 
-def test_gain_sensitivities_section(built):
-    """The recommended cell's first engagement: derivatives, FD check, the phi = 0 note."""
+def test_gain_sensitivities_section(built, run_dir):
+    """phi = 0 (the tiny run): the derivatives do not exist, one sentence and no cost; with a
+    boundary layer the recommended cell's first engagement: derivatives on its own key, FD."""
     out, summary = built
-    sens = summary["sensitivities"]
-    assert "error" not in sens, sens
+    assert "exact sign (phi = 0)" in summary["sensitivities"]["not_defined"]
+    md = (out / "report.md").read_text()
+    sec = md.split("# Gain sensitivities", 1)[1].split("\n# ", 1)[0]
+    assert "Not computed: the gains' derivatives do not exist" in sec and "| parameter" not in sec
+    run = load_run(run_dir)
     rec = summary["recommendation"]["recommended_cells"]
-    assert sens["cell"] == rec[0] and sens["recommended_cell"]
-    assert sens["tf"] == pytest.approx(3.0) and sens["phi"] == 0.0 and sens["chattering_note"]
-    table = sens["table"]
+    sens = report_summary.compute_sensitivities(run, run.df.assign(phi=0.5), rec, lambda *_: None)
+    assert sens.cell == rec[0] and sens.recommended_cell and sens.phi == 0.5
+    assert sens.tf == pytest.approx(3.0) and not sens.chattering_note
+    table = sens.table
     assert list(table["parameter"]) == ["K1", "K2", "K_v", "a", "b", "w1", "w2"]
     for c in ("d margin_min/dθ", "d eps_ss/dθ", "FD check"):
         assert c in table
@@ -264,12 +275,6 @@ def test_gain_sensitivities_section(built):
     # margin_min = min(b − ε, ε + a) ...: at the argmin ∂/∂a is 0 or 1
     assert table.set_index("parameter").loc["a", "d margin_min/dθ"] in (pytest.approx(0.0),
                                                                        pytest.approx(1.0))
-    js = json.loads((out / "summary.json").read_text())["sensitivities"]
-    assert [r["parameter"] for r in js["table"]] == list(table["parameter"])
-    md = (out / "report.md").read_text()
-    sec = md.split("Gain sensitivities", 1)[1]
-    assert re.search(r"\| parameter +\|", sec) and "chattering" in sec and "docs/differentiation.md" in sec
-    assert "FD check" in (out / "report.html").read_text()
 
 
 def test_gain_sensitivities_failure_keeps_report(run_dir, tmp_path, monkeypatch):
@@ -277,6 +282,7 @@ def test_gain_sensitivities_failure_keeps_report(run_dir, tmp_path, monkeypatch)
         raise RuntimeError("no derivatives today")     # what XLA raises (XlaRuntimeError)
 
     monkeypatch.setattr(tuning, "gain_sensitivities", boom)
+    monkeypatch.setattr(report_summary, "sensitivity_undefined", lambda *_: "")   # as if phi > 0
     out = tmp_path / "rep"
     summary = report.build_report(run_dir, out, worst=0, conv_samples=0, rerun=False,
                                   progress=None)
@@ -547,10 +553,11 @@ def test_worst_engagements_order():
     df = _fake({"K1": [1.0]}, samples=10, nonfinite=1)
     df.loc[df.index[1], "margin_min"] = -3.0
     w = C.worst_engagements(df, 3)
-    assert w["status"].iloc[0] == "nonfinite"
-    assert w["margin_min"].iloc[1] == -3.0
-    assert list(w["margin_min"].iloc[1:]) == sorted(w["margin_min"].iloc[1:])
+    assert (w["status"] != "nonfinite").all()        # numerical failures are listed apart
+    assert w["margin_min"].iloc[0] == -3.0
+    assert list(w["margin_min"]) == sorted(w["margin_min"])
     assert len(C.worst_engagements(df, 0)) == 0
+    assert C.nonfinite_engagements(df, 3)["status"].tolist() == ["nonfinite"]
 
 
 def test_convergence_time():

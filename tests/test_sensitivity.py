@@ -4,6 +4,7 @@ indices, the designs as a study's sampler, and `jaxguide sensitivity` end to end
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pandas as pd
@@ -136,7 +137,7 @@ def test_grid_inputs_become_uniform_dispersions():
         sens.sensitivity_raw(load_study(_TINY), "fast")
 
 
-def test_cli_sensitivity_end_to_end(tmp_path):
+def test_cli_sensitivity_end_to_end(tmp_path, capsys):
     from jaxguide.cli import main
 
     study = tmp_path / "s.toml"
@@ -146,6 +147,9 @@ def test_cli_sensitivity_end_to_end(tmp_path):
     out = tmp_path / "run"
     assert main(["sensitivity", str(study), "--out", str(out), "--samples", "8",
                  "--bootstrap", "50"]) == 0
+    printed = capsys.readouterr().out     # failure counts, and every index with its half-width
+    assert "failures:" in printed and "(failures = violations + non-finite)" in printed
+    assert re.search(r"ST -?\d\.\d{3} ± \d\.\d{2}", printed), printed
     table = pd.read_csv(out / "indices.csv")
     assert list(table.columns[:6]) == list(sens.SOBOL_COLUMNS)
     assert set(table["output"]) == set(sens.OUTPUTS) and set(table["input"]) == {"r0", "V_P0"}

@@ -346,12 +346,19 @@ def test_summary_counts_failures_once():
         "id": [0, 1, 2, 3], "status": ["ok", "violated", "nonfinite", "nonfinite"],
         "violated": [False, True, True, False], "nonfinite": [False, False, True, True],
         "margin_min": [1.0, -0.5, -9.0, np.nan], "ss_bound_corrected": [0.1, np.nan, 0.1, 0.1],
+        "ss_bound_printed": [0.2, 0.2, 0.2, 0.2], "eps_ss": [0.1, 0.3, np.nan, np.nan],
         "ss_bound_holds": [True, False, False, False], "ss_bound_corrected_holds": [True] * 4,
-        "k2_condition_met_tight": [True, True, False, False]})
+        "k2_condition_met": [True, False, False, False]})
     s = runner.summarize(df)
     assert (s["violations"], s["nonfinite"], s["violation_rate"]) == (1, 2, 0.25)
     assert (s["worst_margin_min"], s["worst_margin_id"]) == (-0.5, 1)
-    assert s["ss_bound_corrected_applicable"] == 1 and s["ss_bound_holds_k2_tight"] == 0.5
+    # one denominator per pair: both bounds on the 1 finite engagement where both are defined
+    assert (s["ss_both_defined"], s["ss_printed_holds_both"], s["ss_corrected_holds_both"]) == (1, 1.0, 1.0)
+    assert (s["ss_printed_defined"], s["ss_printed_holds"]) == (2, 0.5)
+    assert (s["ss_k2_met"], s["ss_printed_holds_k2_met"]) == (1, 1.0)
+    text = runner.format_summary(s)
+    assert "printed holds 100.0% of 1, corrected holds 100.0% of 1" in text
+    assert "holds 50.0% of 2 (where defined)" in text and "K2 > Δ̄ (the paper's K2 condition" in text
 
 
 def test_grid_view_one_row_per_cell(run_dir):
@@ -385,7 +392,7 @@ def test_cli_progress_and_summary(run_dir, tmp_path, capsys):
     cap = capsys.readouterr()
     assert "sweep: 6/6 engagements (100.0%)" in cap.err and "eng/s, ETA" in cap.err
     for words in ("engagements:        6", "violations:", "nonfinite:", "worst margin_min:",
-                  "ss bound (printed)", "ss bound (corrected)"):
+                  "ss bounds, where both are defined", "ss bound (printed) alone"):
         assert words in cap.out
     # the stored study records the --samples override
     assert parse.load_study(tmp_path / "o" / "study.toml").samples == 2

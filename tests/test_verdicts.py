@@ -144,7 +144,7 @@ def test_empty_steady_state_window_is_nan_and_not_evaluated(one_step_df):
     assert math.isnan(view.loc[0, "ss_bound_holds_rate"])    # old code: 0.0 or 1.0
     assert math.isnan(view.loc[0, "eps_ss_median"])
     summ = api.summarize(df)                                  # the sweep's printed summary
-    assert summ["ss_not_evaluated"] == len(df) and math.isnan(summ["ss_bound_holds"])
+    assert summ["ss_not_evaluated"] == len(df) and math.isnan(summ["ss_printed_holds"])
 
 
 def test_nonfinite_engagements_still_count_against_the_bound():

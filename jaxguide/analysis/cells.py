@@ -204,13 +204,19 @@ def attach_axes(cells: pd.DataFrame, df: pd.DataFrame, axes: list[str]) -> pd.Da
 
 
 def worst_engagements(df: pd.DataFrame, n: int) -> pd.DataFrame:
-    """The n engagements with the smallest ``margin_min`` (non-finite ones first)."""
+    """The n worst engagements by ``margin_min`` among those whose state stayed finite
+    (:func:`jaxguide.model.metrics.worst_order`: the worst violations first); the non-finite
+    ones are :func:`nonfinite_engagements`."""
     if n <= 0 or not len(df):
         return df.iloc[:0]
-    key = pd.to_numeric(df["margin_min"], errors="coerce").fillna(-np.inf)
-    key = key.where(~nonfinite_mask(df), -np.inf)
-    order = np.argsort(key.to_numpy(), kind="stable")[:n]
-    return df.iloc[order]
+    return df.iloc[metrics.worst_order(df)[:n]]
+
+
+def nonfinite_engagements(df: pd.DataFrame, n: int) -> pd.DataFrame:
+    """The first n engagements (by id) whose state became non-finite (numerical failures)."""
+    if n <= 0 or not len(df):
+        return df.iloc[:0]
+    return df.iloc[metrics.nonfinite_positions(df)[:n]]
 
 
 def recommend(cells: pd.DataFrame, objectives: dict[str, str] | None = None) -> np.ndarray:

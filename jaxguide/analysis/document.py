@@ -75,15 +75,16 @@ class Doc:
     def code(self, text: str, lang: str = "bash"):
         self.blocks.append(dict(kind="code", text=text, lang=lang))
 
-    def table(self, df: pd.DataFrame, fmt=None):
-        """A table, its cells formatted now (:func:`format_cell`, or ``fmt[column]``)."""
+    def table(self, df: pd.DataFrame, fmt=None, collapsed: str | None = None):
+        """A table, its cells formatted now (:func:`format_cell`, or ``fmt[column]``);
+        ``collapsed``: its title, shown collapsed in HTML (``<details>``)."""
         fmt = fmt or {}
         cols = [str(c) for c in df.columns]
         rows = [[format_cell(v, fmt.get(c)) for c, v in zip(df.columns, r)]
                 for r in df.itertuples(index=False)]
         md = pd.DataFrame([[v.replace("|", "\\|") for v in r] for r in rows],
                           columns=[c.replace("|", "\\|") for c in cols])
-        self.blocks.append(dict(kind="table", cols=cols, rows=rows,
+        self.blocks.append(dict(kind="table", cols=cols, rows=rows, collapsed=collapsed,
                                 md=md.to_markdown(index=False, tablefmt="github",
                                                   disable_numparse=True)))
 

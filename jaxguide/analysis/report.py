@@ -59,8 +59,10 @@ def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: 
     result["report_wall_s"] = round(time.perf_counter() - t_start, 3)
     report_render.footer(doc, result["report_wall_s"])
     md, htm = doc.write(out)
+    summary.cells.to_csv(out / report_render.CELLS_CSV, index=False)
     (out / "summary.json").write_text(jsonio.dumps(result, indent=2) + "\n")
-    result["files"] = dict(html=str(htm), md=str(md), json=str(out / "summary.json"))
+    result["files"] = dict(html=str(htm), md=str(md), json=str(out / "summary.json"),
+                           cells=str(out / report_render.CELLS_CSV))
     getattr(progress, "done", say)(f"report: {htm}, {md}, {out / 'summary.json'}")
     return result
 

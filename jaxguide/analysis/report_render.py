@@ -17,13 +17,21 @@ from jaxguide.analysis import report_plots as rp
 from jaxguide.analysis import report_map, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
-from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
+from jaxguide.model.theory import K2_CONDITION
+from jaxguide.analysis.report_summary import (NONFINITE_TITLE, WORST_TITLE, Failed, NotDefined,
+                                              ReportSummary, with_axes)
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
-CELL_COLUMNS = ("cell", "n", "k", "method", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper",
-                "rule_of_three", "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median",
-                "t_conv_settled", "t_conv_median", "t_conv_p90")
+#: the per-cell columns a reader needs first (the rest: the collapsed full table, cells.csv)
+CELL_COLUMNS = ("cell", "n", "k", "upper", "margin_worst", "t_conv_p90")
+CELLS_CSV = "cells.csv"
+
+
+#: the effort metric, named with its integrand and unit wherever the report prints it
+EFFORT_TEXT = ("∫ J dt over the run, J = √((a^γ/w1)² + (a^χ/w2)²) the allocation cost of "
+               "Section III-C, in m/s")
+EFFORT_LABEL = r"median effort $\int J\,dt$ (m/s)"
 
 
 def fmt_p(v) -> str:
@@ -103,24 +111,40 @@ def _gains(rec, cell) -> str:
 
 
 def _ss_item(s: ReportSummary) -> str:
-    parts = [f"the {label} bound holds in {v:.1%}" for label in ("printed", "corrected")
-             if (v := s.ss.get(f"{label}_holds_fraction")) is not None]
-    ne = s.ss.get("not_evaluated", 0)
+    f, ne = s.ss.get("fractions") or {}, s.ss.get("not_evaluated", 0)
     apart = (f" ({ne} finite engagement(s) not evaluated: empty ε_ss window, "
              "ss_fraction × n_steps < 1)") if ne else ""
-    if not parts:
+    if not f.get("printed_defined"):
         return f"**Steady-state bound**: not evaluated (no defined bound or no ε_ss){apart}."
-    return ("**Steady-state bound**: " + ", ".join(parts)
-            + f" of the finite engagements where it is defined and evaluated{apart}.")
+    text = "**Steady-state bound**: "
+    if f["both_defined"]:
+        text += (f"of the {f['both_defined']} finite engagements where both bounds are defined, "
+                 f"the printed bound holds in {f['printed_holds_both']:.1%} and the corrected "
+                 f"bound in {f['corrected_holds_both']:.1%}; ")
+    return text + (f"the printed bound alone holds in {f['printed_holds']:.1%} of the "
+                   f"{f['printed_defined']} where it is defined{apart}.")
 
 
 def _worst_item(s: ReportSummary) -> tuple[str | None, list[str]]:
-    if not s.worst.groups or not s.worst.groups[0].records:
+    groups = [g for g in s.worst.groups if g.records]
+    if not groups or groups[0].title != WORST_TITLE:
         return None, []
-    rec = s.worst.groups[0].records[0]
-    return (f"**Worst engagement**: id {rec['id']} (cell {rec['cell']}, {rec['status']}, "
-            f"margin_min {rp.fmt_value(rec['margin_min'])} m); re-run it with the command "
-            "below."), [rec["command"]]
+    rec = groups[0].records[0]
+    kind = "violation" if rec["status"] == "violated" else "closest call, no violation"
+    return (f"**Worst engagement** (the worst {kind} by margin among finite engagements): id "
+            f"{rec['id']} (cell {rec['cell']}, margin_min {rp.fmt_value(rec['margin_min'])} m); "
+            "re-run it with the command below."), [rec["command"]]
+
+
+def _nonfinite_item(s: ReportSummary) -> str | None:
+    """The numerical failures, apart from the worst engagement, with the first one's cause."""
+    groups = [g for g in s.worst.groups if g.title == NONFINITE_TITLE and g.records]
+    nf = s.overall.get("n_nonfinite", 0)
+    if not nf:
+        return None
+    cause = f"; the first (id {groups[0].records[0]['id']}): {groups[0].records[0]['cause']}" if groups else ""
+    return (f"**Numerical failures**: {nf} of {s.overall['n']} engagements became non-finite "
+            f"(counted as failures above; their metrics stop at the flag and rank nothing){cause}.")
 
 
 def _warnings(s: ReportSummary) -> list[str]:
@@ -131,9 +155,9 @@ def _warnings(s: ReportSummary) -> list[str]:
         bad = ~df["k2_condition_met"].astype(bool)
         if bad.any():
             n_cells = df.loc[bad, "cell"].nunique() if "cell" in df else 1
-            out.append(f"Warning: the paper's condition on K2 (K2 > sup|Δ|) is not met in "
-                       f"{int(bad.sum())} of {len(df)} engagements ({n_cells} cell(s)): the "
-                       "barrier guarantee is not proven there.")
+            out.append(f"Warning: {K2_CONDITION} is not met in {int(bad.sum())} of {len(df)} "
+                       f"engagements ({n_cells} cell(s); Δ̄ up to {s.k2_threshold:.3g} m/s²): "
+                       "the barrier guarantee is not proven there.")
     errors = [("re-simulation", s.worst.rerun_error)]
     errors += [(what, sec.error) for what, sec in (("hold-out", s.holdout),
                                                     ("gain sensitivities", s.sensitivities))
@@ -150,7 +174,7 @@ def _verdict(doc: Doc, s: ReportSummary) -> None:
     study = (f"**Study** `{run.name}`{f' ({desc})' if desc else ''}: {len(s.df)} engagements in "
              f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
     worst, code = _worst_item(s)
-    items = [study, _rate_item(s), _recommend_item(s), _ss_item(s), worst]
+    items = [study, _rate_item(s), _recommend_item(s), _ss_item(s), worst, _nonfinite_item(s)]
     if s.recommendation.next_command:
         code = [s.recommendation.next_command, *code]
     doc.summary([i for i in items if i], _warnings(s), code)
@@ -204,13 +228,26 @@ def _cells_section(doc: Doc, s: ReportSummary) -> None:
           f"1 − β^(1/n); replicate-t / clopper-pearson-pooled / none: non-i.i.d. design, see "
           f"the interval_note in summary.json), rule_of_three = 3/n (i.i.d., k = 0 only); margins, "
           "ε_ss in m; ε_ss over finite engagements; margin_worst = −∞ if a cell has a non-finite "
-          "engagement (its metrics froze at the last finite sample).")
+          "engagement (a numerical failure: its metrics stop updating at the flag).")
     doc.table(with_axes(cells, CELL_COLUMNS, s.run.axes), fmt=_p_fmt("rule_of_three"))
+    doc.p(f"Every column of every cell: the full table below (collapsed) and `{CELLS_CSV}` "
+          "beside this report.")
+    doc.table(cells, fmt=_p_fmt("rule_of_three"), collapsed=f"Full per-cell table "
+              f"({len(cells.columns)} columns; also `{CELLS_CSV}`)")
 
 
 # ====================================================================== grid maps
 
-def _grid_specs(cells: pd.DataFrame) -> list:
+def conv_caption(conv_note: str) -> str:
+    """The convergence-time map's caption, from the definition the report prints
+    (``conv_note``: streamed for every engagement, or re-simulated per cell) and the colours
+    :func:`jaxguide.analysis.report_plots.plot_grid_metric` gives ∞ and NaN."""
+    scope = conv_note.split(",", 1)[0].removeprefix("for ")
+    return (f"Median convergence time per cell, over {scope}; ∞ (the darkest colour, the "
+            "scale's top end): the cell's median engagement never settles; grey: not computed.")
+
+
+def _grid_specs(cells: pd.DataFrame, conv_note: str = "") -> list:
     """(figure name, column, label, plot keywords, caption) of the per-cell maps (drawn where
     the column has a value)."""
     margins = pd.to_numeric(cells.get("margin_worst", pd.Series(dtype=float)),
@@ -234,10 +271,10 @@ def _grid_specs(cells: pd.DataFrame) -> list:
          dict(cmap="coolwarm", center=0.0),
          "Ratio of the 95th-percentile ε_ss to the printed bound (log10; > 0: "
          "the bound is exceeded by at least 5 % of the cell). Grey: bound 0 or ε_ss 0."),
-        ("grid_effort", "effort_median", r"median effort $\int J\,dt$", dict(cmap="magma_r"),
-         "Median control effort per cell."),
+        ("grid_effort", "effort_median", EFFORT_LABEL, dict(cmap="magma_r"),
+         f"Median control effort per cell: {EFFORT_TEXT}."),
         ("grid_t_conv", "t_conv_median", "median convergence time (s)", dict(cmap="viridis_r"),
-         "Median convergence time of the re-simulated engagements per cell (grey: not settled)."),
+         conv_caption(conv_note)),
     ]
 
 
@@ -256,7 +293,7 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = cells["eps_ss_p95"] / cells["ss_bound_printed_med"]
         cells["ss_ratio_log10"] = np.log10(ratio.where(ratio > 0))
-    for name, col, label, kw, caption in _grid_specs(cells):
+    for name, col, label, kw, caption in _grid_specs(cells, s.conv_note):
         if col in cells and cells[col].notna().any():
             doc.figure(name, caption, rp.plot_grid_metric, cells, axes, col, label=label, **kw)
 
@@ -266,6 +303,9 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
 def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Gain sensitivities")
     sens = s.sensitivities
+    if isinstance(sens, NotDefined):
+        doc.p(f"Not computed: {sens.reason}.")
+        return
     if isinstance(sens, Failed):
         doc.p(f"**Gain sensitivities failed** ({sens.error}); the rest of the report "
               "is unaffected.")
@@ -399,7 +439,12 @@ def _worst_section(doc: Doc, s: ReportSummary) -> None:
     for number, group in enumerate(worst.groups, start=1):
         doc.h(2, f"Worst {len(group.rows)}: {group.title}")
         doc.table(group.table)
-        if worst.resimulated:
+        resimulated = worst.resimulated and group.title == WORST_TITLE
+        if group.title == NONFINITE_TITLE:
+            doc.p("Numerical failures: the state was flagged non-finite and the streamed metrics "
+                  "stopped updating there, so their margins rank nothing and no figure is drawn "
+                  "(a blow-up's scale hides the law); `cause` says why where the step explains it.")
+        if resimulated:
             n_bad = group.n_differ
             doc.p("`rerun margin_min`: the engagement re-simulated for this report (same "
                   "parameters and key, trajectory recorded); it should equal `margin_min`."
@@ -409,7 +454,7 @@ def _worst_section(doc: Doc, s: ReportSummary) -> None:
         doc.p("Re-run one exactly (same parameters, same key; full trajectory, figures and a "
               "comparison with the stored metrics) with:")
         doc.code("\n".join(rec["command"] for rec in group.records))
-        if worst.resimulated:
+        if resimulated:
             _worst_figures(doc, s, group, number, plotted)
 
 
@@ -420,7 +465,7 @@ def objective_labels(confidence: float) -> dict:
     names them, the upper bound at the run's confidence."""
     return {"upper": f"violation probability, one-sided {rp.fmt_level(confidence)} upper bound (↓)",
             "margin_worst": "worst margin min(b − ε, ε + a) over the cell (m, ↑)",
-            "effort_median": "median effort ∫J dt (↓)",
+            "effort_median": f"median effort ({EFFORT_TEXT}; ↓)",
             "t_conv_p90": "90th-percentile convergence time (s; ∞ if > 10 % never settle; ↓)"}
 
 

@@ -19,13 +19,16 @@ import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
 from jaxguide.analysis import report_sensitivity, stats, tuning
-from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggregate,
-                                     axis_name,
-                                     attach_axes, cell_table, interval, nonfinite_mask,
-                                     ranked_recommendation, recommend, status_counts,
-                                     with_holdout, worst_engagements)
+from jaxguide.analysis.cells import (FAILURE_NOTE, IID, Design, attach_axes, cell_table,
+                                     interval, nonfinite_engagements, nonfinite_mask,
+                                     status_counts, worst_engagements)
+from jaxguide.analysis.report_choice import (Holdout, Recommendation, compute_holdout,
+                                             compute_recommendation, holdout_decides,
+                                             with_axes, with_next_step)
 from jaxguide.analysis.steady_state import ss_verdict, window_start
+from jaxguide.model import theory
 from jaxguide.model.metrics import SETTLE_BAND
+from jaxguide.sim.draws import engagement_keys
 from jaxguide.study.rundir import Run
 from jaxguide.study.table import params_from_table
 
@@ -33,17 +36,18 @@ SENS_TF_MAX = 20.0      # s: the sensitivities use min(tf, this) of flight
 CERTIFY_TARGETS = (1e-2, 1e-3, 1e-4)
 WORST_COLUMNS = ("id", "cell", "status", "margin_min", "eps_min", "eps_max", "t_violation",
                  "eps_ss", "effort")
-RECOMMEND_COLUMNS = ("recommended", "cell", "n", "k", "upper", "holdout n", "holdout k",
-                     "margin_worst", "effort_median", "t_conv_settled", "t_conv_median",
-                     "t_conv_p90")
-HOLDOUT_COLUMNS = ("n", "k", "n_nonfinite", "method", "p_hat", "ci_lo", "ci_hi", "upper",
-                   "margin_worst")
 
 
-def with_axes(df: pd.DataFrame, columns, axes) -> pd.DataFrame:
-    """The ``columns`` of ``df`` (those it has), with the grid ``axes`` right after ``cell``."""
-    at = columns.index("cell") + 1
-    return df[[c for c in (*columns[:at], *axes, *columns[at:]) if c in df]]
+
+@dataclasses.dataclass(frozen=True)
+class NotDefined:
+    """A section whose quantity does not exist for this run (``reason``: one sentence); it
+    costs nothing and the report prints the sentence alone."""
+
+    reason: str
+
+    def as_dict(self) -> dict:
+        return dict(not_defined=self.reason)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,38 +112,6 @@ class Worst:
 
 
 @dataclasses.dataclass
-class Recommendation:
-    mask: np.ndarray            # Pareto mask over the cell table's rows
-    used: list[str]             # the objectives present
-    ranked: pd.DataFrame        # the Pareto cells, ranked, with a 'recommended' column
-    rule: str
-    table: pd.DataFrame         # the columns shown
-    axes: list[str]             # the grid axes (the gains of a cell)
-    holdout_note: str = ""      # what the hold-out changed, or why a recommended cell has none
-    bound: float = math.nan     # the top recommended cell's upper bound (hold-out's if run)
-    next_command: str | None = None     # `jaxguide certify …` when the bound misses target_p
-
-    @property
-    def recommended_cells(self) -> list:
-        return self.ranked.loc[self.ranked["recommended"], "cell"].tolist()
-
-    def gains(self, cell) -> dict:
-        """The grid-axis values (``K1`` → 0.006, …) of a ranked cell."""
-        row = self.ranked.loc[self.ranked["cell"] == cell].iloc[0]
-        return {axis_name(a): float(row[a]) for a in self.axes if a in row}
-
-    def as_dict(self) -> dict:
-        return dict(objectives={c: OBJECTIVES[c] for c in self.used},
-                    pareto_cells=self.ranked["cell"].tolist(),
-                    recommended_cells=self.recommended_cells,
-                    recommended_gains=[dict(cell=c, **self.gains(c))
-                                       for c in self.recommended_cells],
-                    rule=self.rule, holdout_note=self.holdout_note, bound=self.bound,
-                    next_command=self.next_command, table=self.table,
-                    selection_note="chosen on the same samples")
-
-
-@dataclasses.dataclass
 class Sensitivities:
     id: int
     cell: int | None
@@ -158,16 +130,6 @@ class Sensitivities:
 
     def as_dict(self) -> dict:
         return {k: v for k, v in vars(self).items() if k not in ("ss_fraction", "axis_values")}
-
-
-@dataclasses.dataclass
-class Holdout:
-    seed: int
-    samples: int
-    table: pd.DataFrame
-
-    def as_dict(self) -> dict:
-        return dict(vars(self))
 
 
 @dataclasses.dataclass
@@ -193,7 +155,8 @@ class ReportSummary:
     sensitivity_indices: pd.DataFrame | None    # of a sensitivity study (report_sensitivity)
     provenance: pd.DataFrame                    # meta.json as (field, value) rows
     study_text: str                             # the study file ('' without a study)
-    sensitivities: Sensitivities | Failed | None = None     # None: not asked
+    k2_threshold: float = math.nan     # largest Δ̄ of theory.K2_CONDITION where it is not met
+    sensitivities: Sensitivities | NotDefined | Failed | None = None    # None: not asked
     holdout: Holdout | Failed | None = None                 # None: not asked
 
     def as_dict(self) -> dict:
@@ -203,7 +166,8 @@ class ReportSummary:
                     convergence_time_definition=self.conv_note, overall=self.overall,
                     certification=self.certification, cells=self.cells,
                     sensitivities=None if self.sensitivities is None else self.sensitivities.as_dict(),
-                    ss_bound=self.ss,
+                    ss_bound=self.ss, k2_condition=dict(name=theory.K2_CONDITION,
+                                                        threshold_unmet=self.k2_threshold),
                     worst=dict(groups=[dict(title=g.title, engagements=g.records)
                                        for g in self.worst.groups]),
                     recommendation=self.recommendation.as_dict(),
@@ -317,6 +281,17 @@ def figure_cells(run: Run, df: pd.DataFrame, cells: pd.DataFrame, confidence,
     return axes[:3], cells, note
 
 
+def k2_threshold_unmet(df: pd.DataFrame) -> float:
+    """The largest Δ̄ (:func:`jaxguide.model.theory.k2_threshold`) among the engagements where
+    :data:`jaxguide.model.theory.K2_CONDITION` is not met (NaN: none, or no parameter columns)."""
+    if "k2_condition_met" not in df or "guidance_period_steps" not in df:
+        return math.nan
+    bad = df[~df["k2_condition_met"].astype(bool)]
+    if not len(bad):
+        return math.nan
+    return float(np.max(theory.k2_threshold(params_from_table(bad, host=True))))
+
+
 # ====================================================================== worst engagements
 
 def _worst_group(run: Run, title: str, wdf: pd.DataFrame, mdf: pd.DataFrame | None) -> WorstGroup:
@@ -339,109 +314,99 @@ def _worst_group(run: Run, title: str, wdf: pd.DataFrame, mdf: pd.DataFrame | No
                       n_differ=sum(not rec.get("rerun_matches", True) for rec in records))
 
 
-def compute_worst(run: Run, df: pd.DataFrame, n: int, rerun: bool, say) -> Worst:
-    """The worst ``n`` engagements by ``margin_min`` (non-finite first), re-simulated.
+WORST_TITLE = "smallest margin_min (finite engagements: the worst violations first)"
+NONFINITE_TITLE = "non-finite engagements (numerical failures, listed apart)"
 
-    If some of those are non-finite (a numerical blow-up, typically K1 too large
-    for dt), the worst ``n`` *finite* engagements follow too: those are the
-    safety failures of the law itself.
-    """
-    first, nonf = worst_engagements(df, n), nonfinite_mask(df)
-    if not len(first):
+
+def nonfinite_cause(run: Run, row) -> str:
+    """Why an engagement's state became non-finite, where the step explains it: the fixed step
+    beyond the stability edge of the range law's fast mode
+    (:func:`jaxguide.model.theory.max_stable_step`, c = max(a, b))."""
+    sim = (run.study or {}).get("sim") or {}
+    dt, integrator = run.meta.get("dt", sim.get("dt")), sim.get("integrator", "rk4")
+    if dt is None or not {"K1", "a", "b"} <= set(row.index):
+        return "state became non-finite (cause not identified)"
+    c = max(float(row["a"]), float(row["b"]))
+    edge = float(theory.max_stable_step(float(row["K1"]), c, integrator))
+    if float(dt) > edge:
+        return (f"numerical blow-up: dt = {float(dt):g} s is beyond the {integrator} stability "
+                f"edge of the fast mode, {edge:.3g} s at K1 = {float(row['K1']):g}, "
+                f"c = max(a, b) = {c:g} m")
+    return (f"state became non-finite with dt = {float(dt):g} s inside the fast mode's "
+            f"{integrator} stability edge ({edge:.3g} s): cause not identified")
+
+
+def compute_worst(run: Run, df: pd.DataFrame, n: int, rerun: bool, say) -> Worst:
+    """The worst ``n`` engagements by ``margin_min`` among the finite ones (the worst violations
+    first, :func:`jaxguide.analysis.cells.worst_engagements`), re-simulated for their figures;
+    the first ``n`` non-finite engagements (numerical failures: frozen metrics rank nothing)
+    follow as a group of their own, with their cause and rerun commands, not re-simulated."""
+    first, nonf = worst_engagements(df, n), nonfinite_engagements(df, n)
+    groups = [(WORST_TITLE, first)] if len(first) else []
+    if len(nonf):
+        groups.append((NONFINITE_TITLE, nonf))
+    if not groups:
         return Worst([], False, None, {})
-    groups = [("smallest margin_min (non-finite first)", first)]
-    if nonf[first.index].any() and (~nonf).any():
-        groups.append(("finite engagements with the smallest margin_min",
-                       worst_engagements(df[~nonf], n)))
-    union = pd.concat([g for _, g in groups])
-    union = union[~union.index.duplicated()]
     mdf, trajs, error = None, {}, None
-    if rerun:
-        say(f"report: re-simulating the {len(union)} worst engagement(s)")
-        res = _guarded("re-simulation", say, rs.simulate_rows, run, union)
+    if rerun and len(first):
+        say(f"report: re-simulating the {len(first)} worst engagement(s)")
+        res = _guarded("re-simulation", say, rs.simulate_rows, run, first)
         if isinstance(res, Failed):
             error = res.error
         else:
-            mdf, trajs = res[0], dict(zip(union.index, res[1]))
-    return Worst([_worst_group(run, t, w, mdf) for t, w in groups], mdf is not None, error, trajs)
-
-
-# ====================================================================== recommendation
-
-def compute_recommendation(run: Run, cells: pd.DataFrame) -> Recommendation:
-    """The Pareto set over the objectives present, ranked, with the recommended cells."""
-    mask = recommend(cells)
-    used = [c for c in OBJECTIVES if c in cells and cells[c].notna().any()]
-    ranked, rule = ranked_recommendation(cells, mask)
-    return Recommendation(mask, used, ranked, rule, with_axes(ranked, RECOMMEND_COLUMNS, run.axes),
-                          list(run.axes))
-
-
-def holdout_decides(rec: Recommendation, hold, n_asked: int) -> Recommendation:
-    """``rec`` after the hold-out ``hold`` (:class:`Holdout`, :class:`Failed` or None): a cell
-    that failed its hold-out is recommended no more; ``holdout_note`` says which, and how many
-    recommended cells had no hold-out (``n_asked``: how many the hold-out was asked to run)."""
-    before = rec.recommended_cells
-    table = hold.table if isinstance(hold, Holdout) else None
-    ranked = with_holdout(rec.ranked, table)
-    dropped = [c for c in before if c not in set(ranked.loc[ranked["recommended"], "cell"])]
-    notes = []
-    if dropped:
-        notes.append(f"{len(dropped)} cell(s) failed their hold-out and are not recommended: "
-                     + "; ".join(_gains_text(rec, c) for c in dropped))
-    checked = 0 if table is None else len(table)
-    if before and isinstance(hold, Holdout) and checked < len(before):
-        notes.append(f"{len(before) - checked} of the {len(before)} recommended cells had no "
-                     f"hold-out (--holdout-cells {n_asked}): they rest on the selection run alone")
-    rule = rec.rule
-    if before and not ranked["recommended"].any():
-        rule = "no recommendation: every recommended cell failed its hold-out"
-    return dataclasses.replace(rec, ranked=ranked, rule=rule, holdout_note="; ".join(notes),
-                               table=with_axes(ranked, RECOMMEND_COLUMNS, list(rec.axes)))
-
-
-def with_next_step(run: Run, rec: Recommendation, target_p: float) -> Recommendation:
-    """``rec`` with the top recommended cell's ``bound`` (the hold-out's upper bound where it ran,
-    else the selection run's) and, when that bound does not reach ``target_p``, the
-    ``jaxguide certify`` command that would decide it."""
-    top = rec.recommended_cells[:1]
-    if not top:
-        return rec
-    row = rec.ranked.loc[rec.ranked["cell"] == top[0]].iloc[0]
-    bound = float(row["upper"])
-    if pd.notna(row.get("holdout upper", math.nan)):
-        bound = float(row["holdout upper"])
-    cmd = None
-    if not bound < target_p:
-        cmd = (f"jaxguide certify {run.dir / 'study.toml'} --cell {int(top[0])} "
-               f"--target-p {target_p:g} --out {run.dir / f'certify_cell{int(top[0])}'}")
-    return dataclasses.replace(rec, bound=bound, next_command=cmd)
-
-
-def _gains_text(rec: Recommendation, cell) -> str:
-    """``K1 = 0.006, K2 = 40 (cell 23)``."""
-    g = ", ".join(f"{k} = {v:g}" for k, v in rec.gains(cell).items())
-    return f"{g} (cell {cell})" if g else f"cell {cell}"
+            mdf, trajs = res[0], dict(zip(first.index, res[1]))
+    out = []
+    for title, w in groups:
+        g = _worst_group(run, title, w, mdf if title == WORST_TITLE else None)
+        if title == NONFINITE_TITLE:
+            causes = [nonfinite_cause(run, r) for _, r in w.iterrows()]
+            g.table["cause"] = causes
+            for rec, cause in zip(g.records, causes):
+                rec["cause"] = cause
+        out.append(g)
+    return Worst(out, mdf is not None, error, trajs)
 
 
 # ====================================================================== sensitivities
 
-def sensitivity_engagement(run: Run, df: pd.DataFrame, recommended_cells: list):
-    """(row, params, config, cell, recommended) of the engagement whose gain sensitivities the
-    report shows: the first engagement (lowest id) of the top recommended cell (else of
-    the first cell), one engagement's parameters (scalar leaves, the current float dtype)
-    and the run's config shortened to min(tf, SENS_TF_MAX), without trajectory recording."""
+def _sensitivity_row(df: pd.DataFrame, recommended_cells: list):
+    """(row, cell, recommended) of the engagement whose gain sensitivities the report shows: the
+    first engagement (lowest id) of the top recommended cell (else of the first cell)."""
     cell, recommended, sub = None, False, df
     if "cell" in df:
         recommended = bool(recommended_cells)
         cell = recommended_cells[0] if recommended else sorted(df["cell"].unique())[0]
         sub = df[df["cell"] == cell]
     row = sub.sort_values("id").iloc[[0]] if "id" in sub else sub.iloc[[0]]
+    return row, cell, recommended
+
+
+def sensitivity_undefined(df: pd.DataFrame, recommended_cells: list) -> str:
+    """Why the gain derivatives of the report's engagement do not exist ('' if they do): with
+    the exact sign (phi = 0) the law is discontinuous, and the pathwise derivative is that of a
+    fixed chattering sequence, not of the engagement's metrics."""
+    row, _, _ = _sensitivity_row(df, recommended_cells)
+    phi = float(row["phi"].iloc[0]) if "phi" in row else math.nan
+    if phi == 0.0:
+        return ("the gains' derivatives do not exist here: the law uses the exact sign (phi = 0), "
+                "so margin_min and eps_ss jump with every switch of sign(z) "
+                "(docs/differentiation.md); a study with a boundary layer phi > 0 gets this "
+                "section")
+    return ""
+
+
+def sensitivity_engagement(run: Run, df: pd.DataFrame, recommended_cells: list):
+    """(row, params, config, cell, recommended, key) of the engagement whose gain sensitivities
+    the report shows (:func:`_sensitivity_row`), one engagement's parameters (scalar leaves,
+    the current float dtype), the run's config shortened to min(tf, SENS_TF_MAX) without
+    trajectory recording, and the engagement's own key (the sweep's ``fold_in(seed, id)``)."""
+    row, cell, recommended = _sensitivity_row(df, recommended_cells)
     params = jax.tree_util.tree_map(lambda x: x[0], params_from_table(row))
     cfg = rs.run_config(run)
     n = max(1, int(round(min(cfg.tf, SENS_TF_MAX) / cfg.dt)))
     cfg = dataclasses.replace(cfg, n_steps=n, save_stride=None)
-    return row.iloc[0], params, cfg, cell, recommended
+    key = engagement_keys(rs.run_seed(run), row["id"].to_numpy())[0]
+    return row.iloc[0], params, cfg, cell, recommended, key
 
 
 def _sensitivity_table(sens: pd.DataFrame) -> pd.DataFrame:
@@ -468,8 +433,8 @@ SENSITIVITY_CHATTERING_NOTE = (
     "sequence of sign values of this run); it is not the derivative of the averaged sliding "
     "motion, and finite differences across a sign switch disagree with it (see "
     "docs/differentiation.md). A boundary layer phi > 0 gives a smooth, meaningful derivative.")
-SENSITIVITY_KEY0_NOTE = ("The run has random target / disturbance inputs: the sensitivities use "
-                      "the draw of key 0, not this engagement's own key.")
+SENSITIVITY_KEY_NOTE = ("The run has random target / disturbance inputs: the sensitivities use "
+                        "this engagement's own key (its inputs as the sweep drew them).")
 
 
 def compute_sensitivities(run: Run, df: pd.DataFrame, recommended_cells: list, say,
@@ -478,43 +443,23 @@ def compute_sensitivities(run: Run, df: pd.DataFrame, recommended_cells: list, s
     differences (:func:`jaxguide.analysis.tuning.gain_sensitivities`)."""
     t0 = time.perf_counter()
     with jax.enable_x64(True):   # params built inside: float64 leaves, FD meaningful
-        row, params, cfg, cell, recommended = sensitivity_engagement(run, df, recommended_cells)
+        row, params, cfg, cell, recommended, key = sensitivity_engagement(run, df,
+                                                                          recommended_cells)
         phi = float(np.asarray(params.gains.phi))
         say(f"report: gain sensitivities of engagement {int(row['id'])} (cell {cell}), "
             f"{cfg.tf:g} s")
         # forward mode: the same pathwise derivative as reverse mode, for 7 parameters
         # cheaper to compile (the section's runtime is mostly compilation)
         sens = tuning.gain_sensitivities(params, cfg, temperature=temperature, mode="fwd",
-                                         checkpoint=False)
+                                         checkpoint=False, key=key)
     notes = [n for n, on in ((SENSITIVITY_CHATTERING_NOTE, phi == 0.0),
-                             (SENSITIVITY_KEY0_NOTE, bool(cfg.random_inputs))) if on]
+                             (SENSITIVITY_KEY_NOTE, bool(cfg.random_inputs))) if on]
     return Sensitivities(
         id=int(row["id"]), cell=None if cell is None else int(cell), recommended_cell=recommended,
         tf=float(cfg.tf), dt=float(cfg.dt), phi=phi, temperature=temperature,
         chattering_note=phi == 0.0, notes=notes,
         table=_sensitivity_table(sens), long=sens, wall_s=round(time.perf_counter() - t0, 3),
         ss_fraction=float(cfg.ss_fraction), axis_values={a: row[a] for a in run.axes if a in row})
-
-
-# ====================================================================== hold-out
-
-def compute_holdout(run: Run, o: ReportOptions, recommended_cells: list, say,
-                    run_cells: pd.DataFrame, design: Design = IID) -> Holdout:
-    """``o.holdout`` fresh samples (seed: :func:`jaxguide.analysis.resimulate.holdout_seed` of the
-    run's unless ``o.holdout_seed``) of the top ``o.holdout_cells`` recommended cells (None: all),
-    with exact intervals beside the selection run's bound."""
-    cells, n = recommended_cells[:o.holdout_cells], o.holdout
-    seed = o.holdout_seed if o.holdout_seed is not None else rs.holdout_seed(rs.run_seed(run))
-    say(f"report: hold-out, {n} fresh samples (seed {seed}) for {len(cells)} recommended cell(s)")
-    values = [run.df.loc[run.df["cell"] == cell, run.axes].iloc[0].to_dict() if run.axes else {}
-              for cell in cells]
-    rows = []
-    for cell, vals, res in zip(cells, values, rs.holdout_runs(run, values, n, seed)):
-        a = aggregate(res, o.confidence, design)
-        same = run_cells.loc[run_cells["cell"] == cell, "upper"]
-        rows.append(dict(cell=cell, **vals, **{c: a[c] for c in HOLDOUT_COLUMNS},
-                         **{"upper (selection run)": float(same.iloc[0]) if len(same) else math.nan}))
-    return Holdout(seed, n, pd.DataFrame(rows))
 
 
 # ====================================================================== the summary
@@ -548,15 +493,18 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
                                      "zero-failure n": stats.samples_to_certify(p, o.confidence)}
                                     for p in CERTIFY_TARGETS]),
         figure_axes=fig_axes, figure_cells=fcells, pool_note=pool_note,
-        ss=ss_verdict(df, window), window=window,
+        ss=ss_verdict(df, window), window=window, k2_threshold=k2_threshold_unmet(df),
         worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec,
         sensitivity_indices=report_sensitivity.indices(run.dir), provenance=provenance_rows(run),
         study_text=study_text(run) if run.study else "")
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells
-    sens = (_guarded("gain sensitivities", say, compute_sensitivities, run, df, top, say)
-            if o.sensitivities and len(df) else None)
+    sens = None
+    if o.sensitivities and len(df):
+        why = sensitivity_undefined(df, top)
+        sens = (NotDefined(why) if why else
+                _guarded("gain sensitivities", say, compute_sensitivities, run, df, top, say))
     hold = (_guarded("hold-out", say, compute_holdout, run, o, top, say, cells, design)
             if o.holdout > 0 and top else None)
     if hold is not None:

@@ -41,7 +41,7 @@ from jaxguide.sim.validation import InputError
 from jaxguide.study.designs import DESIGNS, block_size, morris_delta
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import RunDir, load_run
-from jaxguide.study.runner import run_plan
+from jaxguide.study.runner import run_plan, summarize
 from jaxguide.study.spec import Study
 from jaxguide.study.table import expand, needs_random_inputs, unit_samples
 
@@ -283,7 +283,8 @@ def run_sensitivity(study_path, out, method: str = "sobol", samples: int | None 
 
     ``run_kw`` go to :func:`jaxguide.study.runner.run_plan` (``chunk``,
     ``resume``, ``progress``, ``devices``, ``scheduler``).  Writes
-    ``out/indices.csv`` and one bar chart per output (``out/indices_OUTPUT.png``).
+    ``out/indices.csv`` and one bar chart per output (``out/indices_OUTPUT.png``); the
+    table's ``attrs["summary"]`` is :func:`jaxguide.study.runner.summarize` of the runs.
     """
     base = load_study(study_path)
     raw = sensitivity_raw(base, method, samples, grid_inputs)
@@ -292,6 +293,7 @@ def run_sensitivity(study_path, out, method: str = "sobol", samples: int | None 
     df = run_plan(expand(study), out=out, **run_kw)
     table = indices_table(study, df, n_boot, confidence)
     write_indices(out, table)
+    table.attrs["summary"] = summarize(df)    # the sweep's closing numbers (failure counts)
     return table
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis.cells import SS_BOUNDS, nonfinite_mask, ss_evaluated
+from jaxguide.model.metrics import ss_fractions
 from jaxguide.study.rundir import Run
 
 
@@ -54,7 +55,8 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
     ``printed_fail_cells`` / ``corrected_fail_cells``, the fractions (None when nothing was
     evaluated), ``not_evaluated`` (finite engagements whose ε_ss window was empty,
     ``ss_fraction × n_steps < 1``: neither holding nor failing), the counts of zero / undefined
-    bounds.
+    bounds, and ``fractions`` (:func:`jaxguide.model.metrics.ss_fractions`: the two bounds on
+    one denominator, the summary's sentence).
     """
     finite, evaluated = ~nonfinite_mask(df), ss_evaluated(df)
     not_evaluated = int((finite & ~evaluated).sum())
@@ -82,7 +84,7 @@ def ss_verdict(df: pd.DataFrame, window: float | None = None) -> dict:
         bad = df.loc[applicable][~holds]
         out[f"{label}_fail_cells"] = sorted(int(c) for c in bad["cell"].unique()) if "cell" in bad else []
         out[f"{label}_holds_fraction"] = frac
-    out.update(table=table, not_evaluated=not_evaluated)
+    out.update(table=table, not_evaluated=not_evaluated, fractions=ss_fractions(df))
     if window is not None:
         out.update(window_start_s=window, not_reached=int((finite & ~settled).sum()))
     if "ss_bound_printed" in df:

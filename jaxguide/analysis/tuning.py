@@ -25,6 +25,7 @@ from jaxguide.model import metrics
 from jaxguide.model.names import TUNE_NAMES
 from jaxguide.model.params import EngagementParams, SimConfig
 from jaxguide.sim import simulate as integrate
+from jaxguide.sim.draws import key_words
 
 GAIN_NAMES = ("K1", "K2", "K_v", "a", "b", "w1", "w2")
 
@@ -39,14 +40,15 @@ def _with_gains(params: EngagementParams, vals: dict) -> EngagementParams:
 
 def gain_sensitivities(params: EngagementParams, config: SimConfig, temperature: float = 0.05,
                        names=GAIN_NAMES, fd_rel: float = 1e-5, check_fd: bool = True,
-                       mode: str = "rev", checkpoint: bool = True) -> pd.DataFrame:
+                       mode: str = "rev", checkpoint: bool = True, key=None) -> pd.DataFrame:
     """∂(margin_min, soft margin, eps_ss)/∂θ by reverse mode, with central differences.
 
     ``mode="fwd"`` uses forward mode instead (the same pathwise derivative;
     one tangent per parameter, cheaper to compile for the few parameters here;
     with the differences' evaluations in the same vmapped ``jvp``),
     ``checkpoint=False`` no ``jax.checkpoint`` on the step (faster to compile,
-    more memory in reverse mode).
+    more memory in reverse mode).  ``key``: the engagement's PRNG key for its random target
+    and disturbance inputs (None: key 0).
 
     ``margin_min`` (a min over time) and ``eps_ss`` (a mean of |ε|) are
     differentiable almost everywhere; ``grad`` gives the derivative at the
@@ -60,7 +62,8 @@ def gain_sensitivities(params: EngagementParams, config: SimConfig, temperature:
 
     def f(sub):
         vals = {**base, **sub}
-        soft, m = rollout(_with_gains(params, vals), config, temperature, checkpoint=checkpoint)
+        soft, m = rollout(_with_gains(params, vals), config, temperature, checkpoint=checkpoint,
+                          words=None if key is None else key_words(key))
         return dict(margin_min=m["margin_min"], soft_margin=soft, eps_ss=m["eps_ss"])
 
     if mode not in ("rev", "fwd"):

@@ -90,17 +90,21 @@ def broadcast_params(params: EngagementParams, B: int) -> EngagementParams:
 # -------------------------------------------------------------------------- rollouts
 
 def rollout(params_soa: EngagementParams, config: SimConfig, temperature: float = 0.05,
-            checkpoint: bool = True):
+            checkpoint: bool = True, words=None):
     """Soft margin ρ_T and the exact metric dict, for params in SoA layout (any batch shape).
 
     The soft minimum is accumulated per step in the scan carry (memory O(1) in
     time); ``jax.checkpoint`` on the step makes reverse mode store only the
-    carry per step and recompute the step's internals.
+    carry per step and recompute the step's internals.  ``words``: the two uint32 words of
+    the engagement's key (:func:`jaxguide.sim.draws.key_words`) for its random inputs
+    (None: key 0).
     """
     T = float(temperature)
     bounds = params_soa.bounds
     shape = jnp.shape(bounds.r_d)
     k0 = k1 = jnp.zeros(shape, jnp.uint32)
+    if words is not None:
+        k0, k1 = (jnp.broadcast_to(w, shape).astype(jnp.uint32) for w in words)
     carry0, step = integrate.make_step(k0, k1, params_soa, config)
 
     def terms(s):

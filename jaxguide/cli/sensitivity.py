@@ -20,16 +20,25 @@ from jaxguide.cli import args as checks
 from jaxguide.cli.progress import SweepBar, configure_devices
 
 
-def _print_top(table) -> None:
-    """The largest index of each output (what drives it)."""
+def _index_text(r, key: str) -> str:
+    """``r0 ST 0.93 ± 0.20``: an index with its bootstrap half-width (where computed)."""
+    conf = r.get(f"{key}_conf")
+    half = f" ± {conf:.2f}" if conf is not None and conf == conf else ""
+    return f"{r['input']} {key} {r[key]:.3f}{half}"
+
+
+def _print_top(table, confidence: float) -> None:
+    """The largest index of each output (what drives it), each with its confidence half-width
+    (a total index above 1 is sampling error, which the half-width shows)."""
     key = "ST" if "ST" in table else "mu_star"
+    print(f"largest {key} per output (± the {confidence:g} bootstrap half-width):")
     for out, sub in table.groupby("output", sort=False):
         sub = sub.dropna(subset=[key])
         if not len(sub):
             print(f"{out:12s} undefined: {table.loc[table['output'] == out, 'note'].iloc[0]}")
             continue
         top = sub.sort_values(key, ascending=False).head(3)
-        print(f"{out:12s} " + ", ".join(f"{r['input']} {key} {r[key]:.3f}" for _, r in top.iterrows()))
+        print(f"{out:12s} " + ", ".join(_index_text(r, key) for _, r in top.iterrows()))
 
 
 def cmd_sensitivity(args) -> int:
@@ -49,7 +58,10 @@ def cmd_sensitivity(args) -> int:
         chunk=args.chunk, resume=args.resume, progress=SweepBar(), devices=args.devices,
         scheduler=args.scheduler)
     print(f"sensitivity: {args.method}, {table['input'].nunique()} inputs", file=sys.stderr)
-    _print_top(table)
+    from jaxguide.study.runner import format_summary  # the sweep's closing lines
+
+    print(format_summary(table.attrs["summary"]))
+    _print_top(table, args.confidence)
     print(f"indices:            {args.out}/{sensitivity.INDICES_FILE}")
     return 0
 

@@ -29,6 +29,10 @@ def cmd_sweep(args) -> int:
     checks.check_chunk_options(args)
     checks.check_study("STUDY", args.study)
     checks.check_out("--out", args.out)
+    # a finished or foreign --out is refused here, before JAX is imported
+    checks.errors.sweep_out(args.out, args.resume, again=(
+        f" (jaxguide sweep {args.study} --out {args.out} --resume: a finished sweep is kept as "
+        f"it is) or report it (jaxguide report {args.out})"))
     configure_devices(args.devices)   # before the library starts JAX's backend
     from jaxguide.study import rundir, runner  # lazy: keeps --help fast (imports JAX)
     from jaxguide.study.parse import load_study  # lazy: keeps --help fast

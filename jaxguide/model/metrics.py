@@ -167,6 +167,47 @@ def ss_evaluated(m) -> np.ndarray:
     return finite & ~np.isnan(np.asarray(m["eps_ss"], dtype=float)) if "eps_ss" in m else finite
 
 
+def worst_order(m) -> np.ndarray:
+    """Positions of the engagements whose state stayed finite, smallest ``margin_min`` first
+    (a missing margin last): the worst engagement is the worst *violation* by margin (or, with
+    no violation, the closest call).  A non-finite engagement is a numerical failure whose
+    frozen metrics rank nothing; it is listed apart (:func:`nonfinite_positions`).  The sweep's
+    closing lines, ``meta.json``'s summary and the report all take the worst from here."""
+    mm = np.asarray(m["margin_min"], dtype=float)
+    finite = np.flatnonzero(~_flag(m, "nonfinite"))
+    key = np.where(np.isnan(mm[finite]), np.inf, mm[finite])
+    return finite[np.argsort(key, kind="stable")]
+
+
+def nonfinite_positions(m) -> np.ndarray:
+    """Positions of the engagements whose state became non-finite, in table order."""
+    return np.flatnonzero(_flag(m, "nonfinite"))
+
+
+def ss_fractions(m) -> dict:
+    """The steady-state claims on one denominator: among the finite engagements whose ε_ss was
+    evaluated (:func:`ss_evaluated`, ``evaluated``) those where the printed bound is defined
+    (``printed_defined``) and where both bounds are (``both_defined``); ``printed_holds``
+    (of ``printed_defined``), ``printed_holds_both`` and ``corrected_holds_both`` (both of
+    ``both_defined``, so the pair compares the two bounds on the same engagements).  NaN
+    where a denominator is 0.  The sweep's closing lines and the report print these."""
+    ev = ss_evaluated(m)
+
+    def defined(col):
+        return ~np.isnan(np.asarray(m[col], dtype=float)) if col in m else np.ones_like(ev)
+
+    printed = ev & defined("ss_bound_printed")
+    both = printed & defined("ss_bound_corrected")
+
+    def frac(mask, col):
+        return float(_flag(m, col)[mask].mean()) if mask.any() and col in m else float("nan")
+
+    return dict(evaluated=int(ev.sum()), printed_defined=int(printed.sum()),
+                both_defined=int(both.sum()), printed_holds=frac(printed, "ss_bound_holds"),
+                printed_holds_both=frac(both, "ss_bound_holds"),
+                corrected_holds_both=frac(both, "ss_bound_corrected_holds"))
+
+
 def compared_margin(m) -> np.ndarray:
     """``margin_min`` as every comparison must see it: −inf where the state became non-finite
     (or the margin is missing), so ``compared_margin(m) <= 0`` is exactly :func:`failed`

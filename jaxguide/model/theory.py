@@ -45,6 +45,17 @@ def delta_bound(params: EngagementParams):
     return target_accel_bound(params) + disturbance_bound(params)
 
 
+#: The one name of the paper's sufficient condition on K2, as every message prints it (its
+#: value: :func:`k2_threshold`).  ``k2_condition_met_tight`` (the norm bound sup|Δ|, smaller)
+#: is a diagnostic column only.
+K2_CONDITION = "K2 > Δ̄ (the paper's K2 condition, Δ̄ = Σ|a_T,max| + sup‖d‖)"
+
+
+def k2_threshold(params: EngagementParams):
+    """Δ̄ of :data:`K2_CONDITION`: the paper's bound on |Δ| the condition compares K2 with."""
+    return target_accel_bound_printed(params) + disturbance_bound(params)
+
+
 def k2_condition_met(params: EngagementParams, printed: bool = True):
     """Whether K2 exceeds the bound on |Δ| (the paper's sufficient condition)."""
     bound = (target_accel_bound_printed(params) if printed else target_accel_bound(params))

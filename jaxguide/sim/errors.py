@@ -101,3 +101,21 @@ def read_toml(path: Path) -> tuple[dict, str]:
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"study: {path.name} is not valid TOML: {exc}") from None
+
+
+def sweep_out(path, resume: bool, again: str = "") -> bool:
+    """Whether ``path`` (a sweep's ``--out``) holds a sweep to resume: True with ``resume`` and a
+    ``meta.json``; False for a new or empty directory.  Refuses (:class:`InputError`) a
+    directory holding a sweep without ``resume`` (``again``: the commands to use instead,
+    appended to the message) and a non-empty directory that is not a sweep's.  Standard
+    library only: the CLI refuses before JAX is imported."""
+    p = Path(path)
+    if (p / "meta.json").exists():
+        if not resume:
+            raise InputError(f"--out: {str(p)!r} already holds a sweep; pass --resume to "
+                             f"continue it{again}, or choose another directory")
+        return True
+    if p.exists() and (not p.is_dir() or any(p.iterdir())):
+        raise InputError(f"--out: {str(p)!r} exists and is not a sweep directory (no meta.json); "
+                         "choose a new or empty directory")
+    return False

@@ -143,9 +143,9 @@ def validate(params: EngagementParams, config: SimConfig, warn: bool = True) -> 
 def _warn_guarantees(params: EngagementParams) -> None:
     """Warn where the paper's sufficient conditions are not met."""
     if not np.all(theory.k2_condition_met(params, printed=True)):
-        bound = theory.target_accel_bound_printed(params) + theory.disturbance_bound(params)
-        warnings.warn(f"K2: below the paper's sufficient condition K2 > {np.max(bound):g} m/s^2 "
-                      "for some engagements; the barrier guarantee is not proven there",
+        bound = np.max(theory.k2_threshold(params))
+        warnings.warn(f"K2: {theory.K2_CONDITION} is not met for some engagements (Δ̄ up to "
+                      f"{bound:.3g} m/s^2); the barrier guarantee is not proven there",
                       GuaranteeWarning, stacklevel=3)
     vmax = theory.target_speed_bound(params)
     if np.any(np.asarray(params.bounds.V_d) <= vmax):

@@ -46,6 +46,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from jaxguide.sim import jsonio
+from jaxguide.sim.errors import sweep_out
 from jaxguide.sim.validation import InputError
 from jaxguide.study.parse import load_study
 from jaxguide.study.table import Plan
@@ -296,16 +297,10 @@ def check_run_dir(rd: RunDir, plan: Plan, chunk: int | None, resume: bool) -> di
     Returns:
         the stored meta when resuming a sweep, else None (a new directory).
     """
-    if rd.meta.exists():
-        if not resume:
-            raise InputError(f"--out: {str(rd.path)!r} already holds a sweep; pass --resume to "
-                             "continue it, or choose another directory")
+    if sweep_out(rd.path, resume):
         meta = rd.read_meta()
         _check_resumable(rd, plan, chunk, meta)
         return meta
-    if rd.path.exists() and (not rd.path.is_dir() or any(rd.path.iterdir())):
-        raise InputError(f"--out: {str(rd.path)!r} exists and is not a sweep directory "
-                         "(no meta.json); choose a new or empty directory")
     return None
 
 

@@ -33,7 +33,9 @@ import numpy as np
 import pandas as pd
 
 from jaxguide import __version__
-from jaxguide.model.metrics import failed, ss_evaluated
+from jaxguide.model.metrics import (failed, nonfinite_positions, ss_evaluated, ss_fractions,
+                                    worst_order)
+from jaxguide.model.theory import K2_CONDITION
 from jaxguide.sim.validation import InputError
 from jaxguide.study import dask_runner
 from jaxguide.study.chunks import ChunkRunner, chunk_bounds, compute_chunk
@@ -294,55 +296,54 @@ def summarize(df: pd.DataFrame) -> dict:
     """Headline numbers of a results table.
 
     ``violations`` are the failures (:func:`jaxguide.model.metrics.failed`)
-    whose state stayed finite; ``nonfinite`` the others; ``failures`` both.  The
-    steady-state fractions leave out the finite engagements whose ε_ss window was
-    empty (``ss_not_evaluated``, :func:`jaxguide.model.metrics.ss_evaluated`).
+    whose state stayed finite; ``nonfinite`` the others; ``failures`` both.  The worst
+    engagement is :func:`jaxguide.model.metrics.worst_order`'s first (the worst violation by
+    margin; non-finite rows apart).  The steady-state fractions are
+    :func:`jaxguide.model.metrics.ss_fractions` (each with its denominator), and
+    ``ss_k2_met`` / ``ss_printed_holds_k2_met``: the evaluated engagements meeting
+    :data:`jaxguide.model.theory.K2_CONDITION` and the printed bound's fraction among them.
     """
     n = len(df)
-    status = df["status"].astype(str)
-    nonfinite = (status == "nonfinite").to_numpy()
-    viol = int((failed(df) & ~nonfinite).sum())
-    nonf = int(nonfinite.sum())
-    finite = df[~nonfinite]
+    nonf = int(nonfinite_positions(df).size)
+    viol = int(failed(df).sum()) - nonf
+    order = worst_order(df)
     worst_id = worst = None
-    margins = finite["margin_min"].to_numpy(dtype=float)
-    if np.isfinite(margins).any():
-        i = int(np.nanargmin(margins))
-        worst, worst_id = float(margins[i]), int(finite["id"].iloc[i])
-    judged = ss_evaluated(df) | nonfinite      # a non-finite run does not hold a bound
-    applicable = df["ss_bound_corrected"].notna() & (status != "nonfinite") & judged
-    tight = df["k2_condition_met_tight"].astype(bool) & judged
-    frac = lambda s: float(s.mean()) if len(s) else math.nan  # noqa: E731
+    if order.size and np.isfinite(float(df["margin_min"].iloc[order[0]])):
+        worst, worst_id = float(df["margin_min"].iloc[order[0]]), int(df["id"].iloc[order[0]])
+    ss = ss_fractions(df)
+    ev = ss_evaluated(df)
+    met = ev & df["k2_condition_met"].astype(bool).to_numpy() if "k2_condition_met" in df else ev
+    holds = df["ss_bound_holds"].astype(bool).to_numpy()
     return {
         "engagements": n, "violations": viol, "violation_rate": viol / n if n else math.nan,
         "nonfinite": nonf, "failures": int(failed(df).sum()),
         "worst_margin_min": worst, "worst_margin_id": worst_id,
-        "ss_not_evaluated": int((~judged).sum()),
-        "ss_bound_holds": frac(df.loc[judged, "ss_bound_holds"].astype(bool)),
-        "ss_bound_corrected_holds": frac(df.loc[judged, "ss_bound_corrected_holds"].astype(bool)),
-        "ss_bound_corrected_applicable": int(applicable.sum()),
-        "ss_bound_corrected_holds_applicable": frac(df.loc[applicable, "ss_bound_corrected_holds"].astype(bool)),
-        "k2_condition_met_tight": int(tight.sum()),
-        "ss_bound_holds_k2_tight": frac(df.loc[tight, "ss_bound_holds"].astype(bool)),
-        "ss_bound_corrected_holds_k2_tight": frac(df.loc[tight, "ss_bound_corrected_holds"].astype(bool)),
+        "ss_not_evaluated": n - nonf - ss["evaluated"], **{f"ss_{k}": v for k, v in ss.items()},
+        "ss_k2_met": int(met.sum()),
+        "ss_printed_holds_k2_met": float(holds[met].mean()) if met.any() else math.nan,
     }
 
 
 def format_summary(s: dict) -> str:
-    pct = lambda x: "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"  # noqa: E731
+    """The sweep's closing lines: every percentage with its denominator."""
+    def pct(x, of):
+        return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}% of {of}"
+
     worst = ("n/a" if s["worst_margin_min"] is None
-             else f"{s['worst_margin_min']:.4g} m (id {s['worst_margin_id']})")
+             else f"{s['worst_margin_min']:.4g} m (id {s['worst_margin_id']}; worst finite "
+                  "engagement by margin, non-finite ones counted apart)")
     return "\n".join([
         f"engagements:        {s['engagements']}",
-        f"violations:         {s['violations']} ({pct(s['violation_rate'])})",
+        f"violations:         {s['violations']} ({pct(s['violation_rate'], s['engagements'])})",
         f"nonfinite:          {s['nonfinite']}",
         f"failures:           {s['failures']} (failures = violations + non-finite)",
         f"worst margin_min:   {worst}",
-        f"ss bound (printed)   holds: {pct(s['ss_bound_holds'])} of all; "
-        f"{pct(s['ss_bound_holds_k2_tight'])} where K2 > sup|Delta| ({s['k2_condition_met_tight']})",
-        f"ss bound (corrected) holds: {pct(s['ss_bound_corrected_holds'])} of all; "
-        f"{pct(s['ss_bound_corrected_holds_applicable'])} where derived "
-        f"({s['ss_bound_corrected_applicable']})",
+        f"ss bounds, where both are defined: printed holds "
+        f"{pct(s['ss_printed_holds_both'], s['ss_both_defined'])}, corrected holds "
+        f"{pct(s['ss_corrected_holds_both'], s['ss_both_defined'])}",
+        f"ss bound (printed) alone: holds {pct(s['ss_printed_holds'], s['ss_printed_defined'])} "
+        f"(where defined); {pct(s['ss_printed_holds_k2_met'], s['ss_k2_met'])} where "
+        f"{K2_CONDITION}",
         *([f"ss bound not evaluated: {s['ss_not_evaluated']} (empty eps_ss window: "
            "ss_fraction x n_steps < 1)"] if s["ss_not_evaluated"] else []),
     ])
