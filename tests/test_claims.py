@@ -95,7 +95,7 @@ def test_recommended_cells_without_a_holdout_are_counted():
 def test_every_recommended_cell_gets_its_holdout_by_default(monkeypatch):
     asked = []
 
-    def fake_runs(run, values, n, seed):
+    def fake_runs(run, values, n, seed, progress=None):
         asked.append((len(values), seed))
         return [run.df.iloc[:n].assign(violated=False, nonfinite=False) for _ in values]
 
@@ -118,6 +118,7 @@ def test_summary_gives_gains_and_the_next_command():
                                        f"{top} --target-p 0.001 --out ")
     doc = Doc("t", None)
     _verdict(doc, s)
+    assert "4 grid cell(s) over `grid.K1`, `grid.K2`, 50 per cell." in doc.verdict[0]
     item = next(i for i in doc.verdict if i.startswith("**Recommended gains**"))
     g = rec.gains(top)
     assert f"K1 = {g['K1']:g}, K2 = {g['K2']:g} (cell {top})" in item
@@ -256,3 +257,43 @@ def test_gain_sensitivities_use_the_engagements_own_key():
     assert float(own["effort"]) == pytest.approx(float(want["effort"]), rel=1e-6)
     assert float(own["eps_final"]) == pytest.approx(float(want["eps_final"]), rel=1e-5, abs=1e-6)
     assert float(key0["effort"]) != pytest.approx(float(want["effort"]), rel=1e-6)
+
+
+# ------------------------------------------------------------------ progress that estimates
+
+def test_report_phases_show_percentage_and_eta():
+    import io
+
+    from jaxguide.analysis.report import PhaseBars
+
+    buf = io.StringIO()
+    bars = PhaseBars(buf)
+    bars("report: hold-out, 400 fresh samples (seed 1) for 8 recommended cell(s)")
+    bars.update(800, 3200)
+    bars.update(1600, 3200)
+    bars.done("report: done")
+    text = buf.getvalue()
+    assert "50%" in text and "1600/3200" in text and "<" in text   # elapsed<remaining (ETA)
+
+
+# ------------------------------------------------------------------ figures
+
+def test_pareto_labels_do_not_overlap_at_25_cells():
+    """The main job's 25 cells, most of them on the Pareto front near each other: no two
+    labels overlap (the greedy placement never accepts an overlapping box)."""
+    from matplotlib.text import Annotation
+
+    from jaxguide.analysis import report_plots
+
+    rng = np.random.default_rng(2)
+    i = np.arange(14)      # 14 Pareto cells in a small cluster, a few pixels apart (not merged)
+    cells = pd.DataFrame(dict(cell=np.arange(25),
+                              upper=np.r_[0.01 + 0.0015 * (i % 4), 0.1 + rng.random(11) * 0.1],
+                              margin_worst=np.r_[4.0 + 0.06 * (i // 4), rng.random(11) * 4]))
+    fig = report_plots.plot_pareto(cells, "upper", "margin_worst", mask=np.arange(25) < 14,
+                                   x_label="upper", y_label="margin")
+    ax = fig.axes[0]
+    renderer = fig.canvas.get_renderer()
+    boxes = [a.get_window_extent(renderer) for a in ax.texts if isinstance(a, Annotation)]
+    assert len(boxes) >= 2
+    assert not any(b.overlaps(o) for i, b in enumerate(boxes) for o in boxes[i + 1:])

@@ -321,3 +321,21 @@ def test_holm_calls_clearly_safe_cells_safe():
     frame = pd.DataFrame(dict(k=[0, 0, 30, 0], n=[200, 200, 200, 0]))
     assert sm.possible_cells(spec) == 4 + 16
     assert sm.holm_safe(spec, frame).tolist() == [True, True, False, False]
+
+
+def test_map_log_axis_has_readable_ticks():
+    """A log axis over 1–40 gets ticks 1, 2, 5, 10, 20 as plain numbers (not 10⁰, 10¹ alone)."""
+    from jaxguide.analysis import safemap_plot
+
+    spec = sm.MapSpec((sm.MapAxis("K1", 0.002, 0.011, False), sm.MapAxis("K2", 1.0, 40.0, True)),
+                      0.1, coarse=2, depth=0, per_look=10, looks=1)
+    cells = sm.initial_cells(spec)
+    for c in cells:
+        c.add_look(0, 10, spec)
+    fig = safemap_plot.map_figure(spec, sm.cell_frame(spec, cells), 40)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg   # test only: a renderer
+
+    ax = fig.axes[0]
+    FigureCanvasAgg(fig).draw()
+    labels = [t.get_text() for t in ax.get_yticklabels() if t.get_text()]
+    assert {"1", "2", "5", "10", "20"} <= set(labels), labels

@@ -130,6 +130,8 @@ def test_notebook_runs_quick(name, kernel_env, tmp_path):
     streams = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                       for o in c.outputs if o.output_type == "stream")
     assert not re.search(r"\.py:\d+: \w*Warning", streams), streams[:500]
+    # no tqdm widget warning (IProgress without ipywidgets): the notebooks use a text bar
+    assert "IProgress" not in streams and "TqdmWarning" not in streams, streams[:500]
     assert any(o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
                for c in nb.cells if c.cell_type == "code" for o in c.outputs), "no figure shown"
     out = tmp_path / "out"

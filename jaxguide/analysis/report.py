@@ -69,7 +69,8 @@ def build_report(run_dir, out=None, *, fig_format: str = "png", figure_helpers: 
 
 class PhaseBars:
     """``build_report``'s progress as tqdm bars on stderr: each "report: …" phase gets its own
-    bar showing its elapsed time (refreshed every second), closed when the next one starts;
+    bar showing its elapsed time (refreshed every second), closed when the next one starts, and
+    a percentage with its ETA once the phase reports its size (:meth:`update`: the hold-out);
     warnings print as plain lines."""
 
     def __init__(self, stream=None):
@@ -89,6 +90,16 @@ class PhaseBars:
                 bar.refresh()
         if getattr(self.stream, "isatty", lambda: False)():   # a log file gets no redraws
             threading.Thread(target=tick, daemon=True).start()
+
+    def update(self, done: int, total: int) -> None:
+        """The current phase's progress: ``done`` of ``total`` engagements, shown as a
+        percentage with its ETA (tqdm's, from the rate so far)."""
+        if self.bar is None:
+            return
+        if self.bar.total != total:
+            self.bar.total = total
+            self.bar.bar_format = "{desc}: {percentage:3.0f}% {n_fmt}/{total_fmt} [{elapsed}<{remaining}]"
+        self.bar.update(done - self.bar.n)
 
     def done(self, msg: str) -> None:
         """Close the last bar and print ``msg`` as a plain line."""

@@ -143,7 +143,8 @@ def compute_holdout(run: Run, o: ReportOptions, recommended_cells: list, say,
     values = [run.df.loc[run.df["cell"] == cell, run.axes].iloc[0].to_dict() if run.axes else {}
               for cell in cells]
     rows = []
-    for cell, vals, res in zip(cells, values, rs.holdout_runs(run, values, n, seed)):
+    runs = rs.holdout_runs(run, values, n, seed, progress=getattr(say, "update", None))
+    for cell, vals, res in zip(cells, values, runs):
         a = aggregate(res, o.confidence, design)
         same = run_cells.loc[run_cells["cell"] == cell, "upper"]
         rows.append(dict(cell=cell, **vals, **{c: a[c] for c in HOLDOUT_COLUMNS},

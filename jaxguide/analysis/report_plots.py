@@ -376,26 +376,38 @@ def plot_pareto(cells: pd.DataFrame, x: str, y: str, *, mask, x_label: str, y_la
     return _finish(fig, path)
 
 
-# label offsets (points) tried in turn: the first whose box overlaps no placed label wins
-_LABEL_OFFSETS = ((5, 5), (5, -13), (-8, 7), (-8, -13), (10, 16), (-14, 18), (12, -24), (-16, -26))
+# label offsets (points) tried in turn: the first whose box overlaps no placed label wins; the
+# near ring first, then rings further out (a leader line links a far label to its point)
+_LABEL_OFFSETS = ((5, 5), (5, -13), (-8, 7), (-8, -13), (10, 16), (-14, 18), (12, -24), (-16, -26),
+                  *((int(r * dx), int(r * dy)) for r in (30, 45, 60)
+                    for dx, dy in ((1, 0), (0.7, 0.7), (0, 1), (-0.7, 0.7), (-1, 0), (-0.7, -0.7),
+                                   (0, -1), (0.7, -0.7))))
 
 
 def _label_points(ax, xs, ys, labels) -> None:
     """Annotate points without overlapping labels: points within 4 px share one label
-    ("0, 1, 2"), then a greedy search over a few offsets places each label."""
+    ("0, 1, 2"), then a greedy search over offsets (near first, then rings further out with a
+    leader line) places each label; one with no free place is named below the axes."""
     groups: dict = {}
     for xi, yi, lab in zip(xs, ys, labels):
         if np.isfinite(xi) and np.isfinite(yi):
             px = ax.transData.transform((xi, yi))
             key = next((k for k in groups if np.hypot(*(np.asarray(k) - px)) < 4), tuple(px))
             groups.setdefault(key, [xi, yi, []])[2].append(str(lab))
-    placed = []
+    placed, crowded = [], []
     for xi, yi, labs in groups.values():
         lab = ", ".join(labs) if len(labs) <= 6 else f"{', '.join(labs[:5])}, … ({len(labs)})"
         for dx, dy in _LABEL_OFFSETS:
-            ann = ax.annotate(lab, (xi, yi), textcoords="offset points", xytext=(dx, dy), fontsize=9)
+            far = abs(dx) + abs(dy) > 40
+            ann = ax.annotate(lab, (xi, yi), textcoords="offset points", xytext=(dx, dy), fontsize=9,
+                              arrowprops=dict(arrowstyle="-", color="0.5", lw=0.6) if far else None)
             box = ann.get_window_extent(ax.figure.canvas.get_renderer()).expanded(1.1, 1.2)
-            if not any(box.overlaps(o) for o in placed) or (dx, dy) == _LABEL_OFFSETS[-1]:
+            if not any(box.overlaps(o) for o in placed):
                 placed.append(box)
                 break
             ann.remove()
+        else:
+            crowded.append(lab)
+    if crowded:     # no free place left: named below the axes instead of over another label
+        ax.text(0.0, -0.16, "not labelled (crowded): " + "; ".join(crowded), fontsize=7,
+                transform=ax.transAxes, va="top")

@@ -166,13 +166,20 @@ def _warnings(s: ReportSummary) -> list[str]:
     return out
 
 
+def _per_cell(cells: pd.DataFrame) -> str:
+    """``400`` when every cell has 400 engagements, else ``380 to 400``."""
+    n = pd.to_numeric(cells["n"], errors="coerce") if len(cells) else pd.Series([0])
+    lo, hi = int(n.min()), int(n.max())
+    return f"{lo}" if lo == hi else f"{lo} to {hi}"
+
+
 def _verdict(doc: Doc, s: ReportSummary) -> None:
     """The box at the top: what a reader can act on in ten seconds."""
-    run, cert = s.run, s.certification
+    run = s.run
     desc = run.study.get("description") if isinstance(run.study, dict) else None
     axes = ", ".join(f"`{a}`" for a in run.axes) or "no grid axis"
     study = (f"**Study** `{run.name}`{f' ({desc})' if desc else ''}: {len(s.df)} engagements in "
-             f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
+             f"{len(s.cells)} grid cell(s) over {axes}, {_per_cell(s.cells)} per cell.")
     worst, code = _worst_item(s)
     items = [study, _rate_item(s), _recommend_item(s), _ss_item(s), worst, _nonfinite_item(s)]
     if s.recommendation.next_command:

@@ -159,21 +159,27 @@ def balanced_chunk(n: int, max_chunk: int) -> int:
     return integrate.lanes_multiple(-(-n // n_chunks), len(jax.local_devices()))
 
 
-def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.DataFrame]:
+def holdout_runs(run: Run, cells: list[dict], n: int, seed: int,
+                 progress=None) -> list[pd.DataFrame]:
     """Fresh samples of grid cells (``cells``: one ``axis_values`` dict of :func:`pin_study`
     each): one results table per cell, in their order.  The pinned tables run stacked, one plan
     per simulator configuration (ids renumbered, so each cell gets its own random inputs), in
-    :func:`balanced_chunk` chunks (the results do not depend on the chunk)."""
+    :func:`balanced_chunk` chunks (the results do not depend on the chunk).  ``progress(done,
+    total)``: called as chunks finish, over all the cells' engagements."""
     plans = [expand(load_study(pin_study(run.study, vals, n, seed))) for vals in cells]
     by_config: dict = {}    # cells whose simulator settings differ (random inputs) run apart
     for i, p in enumerate(plans):
         by_config.setdefault(p.config, []).append(i)
     out: list = [None] * len(plans)
+    done, total = 0, n * len(plans)
     for idx in by_config.values():
         table = pd.concat([plans[i].table for i in idx], ignore_index=True)
         table["id"] = np.arange(len(table), dtype=np.int64)
         chunk = balanced_chunk(len(table), max(plans[idx[0]].study.chunk, HOLDOUT_CHUNK))
-        results = run_plan(dataclasses.replace(plans[idx[0]], table=table), out=None, chunk=chunk)
+        tick = None if progress is None else (lambda p, d=done: progress(d + p.done, total))
+        results = run_plan(dataclasses.replace(plans[idx[0]], table=table), out=None, chunk=chunk,
+                           progress=tick)
+        done += len(table)
         for j, i in enumerate(idx):
             out[i] = results.iloc[j * n:(j + 1) * n]
     return out

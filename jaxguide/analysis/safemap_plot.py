@@ -8,6 +8,7 @@ from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from jaxguide.analysis import safemap as sm
 from jaxguide.analysis.plots import _styled, fixed_figure, save_figure
@@ -33,6 +34,14 @@ def _boundary(ax, spec: sm.MapSpec, frame: pd.DataFrame) -> None:
                    linewidths=1.8)
 
 
+def readable_log_ticks(axis) -> None:
+    """Ticks of a log axis at 1, 2 and 5 per decade, labelled as plain numbers (2, 5, 10, 20,
+    not 10⁰ and 10¹ alone on a short range), no minor labels."""
+    axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
 @_styled
 def map_figure(spec: sm.MapSpec, frame: pd.DataFrame, engagements: int) -> Figure:
     """Cells coloured by verdict (outlined: the quadtree), the estimated boundary p̂ = P
@@ -48,6 +57,9 @@ def map_figure(spec: sm.MapSpec, frame: pd.DataFrame, engagements: int) -> Figur
     ax.set_yscale("log" if a2.log else "linear")
     ax.set_xlim(a1.lo, a1.hi)
     ax.set_ylim(a2.lo, a2.hi)
+    for axis, log in ((ax.xaxis, a1.log), (ax.yaxis, a2.log)):
+        if log:
+            readable_log_ticks(axis)
     _boundary(ax, spec, frame)
     ax.set_xlabel(axis_label(a1.name))
     ax.set_ylabel(axis_label(a2.name))
