@@ -132,10 +132,16 @@ def write_readme(d: dict, readme: Path = README) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--readme", action="store_true", help="only rewrite the README block")
+    ap.add_argument("--work", default=None, metavar="DIR",
+                    help="keep the run directories here (default: a temporary directory)")
     args = ap.parse_args(argv)
     if not args.readme:
-        with tempfile.TemporaryDirectory() as work:
-            d = run(Path(work))
+        if args.work:
+            Path(args.work).mkdir(parents=True, exist_ok=False)
+            d = run(Path(args.work))
+        else:
+            with tempfile.TemporaryDirectory() as work:
+                d = run(Path(work))
         RESULTS.write_text(json.dumps(d, indent=2) + "\n")
     write_readme(json.loads(RESULTS.read_text()))
     return 0

@@ -155,6 +155,9 @@ def test_worst_engagement_is_the_worst_violation_and_blowups_are_apart():
     assert all(r["status"] != "nonfinite" for r in first.records)
     assert [r["id"] for r in nonf.records] == [7]
     assert "stability edge" in nonf.records[0]["cause"] and "cause" in nonf.table
+    left = run.df.loc[7].copy()
+    left["t_violation"] = 0.46          # it violated first: the barrier law is singular outside
+    assert "left the safe set at t = 0.46 s" in RS.nonfinite_cause(run, left)
     doc = Doc("t", None)
     _verdict(doc, s)
     box = " ".join(doc.verdict)
@@ -297,3 +300,24 @@ def test_pareto_labels_do_not_overlap_at_25_cells():
     boxes = [a.get_window_extent(renderer) for a in ax.texts if isinstance(a, Annotation)]
     assert len(boxes) >= 2
     assert not any(b.overlaps(o) for i, b in enumerate(boxes) for o in boxes[i + 1:])
+
+
+# ------------------------------------------------------------------ documentation that cannot drift
+
+def test_readme_main_job_numbers_are_the_rendering_of_their_json():
+    """The README's main-job numbers live in benchmarks/results/main_job_numbers.json, written
+    by `python -m benchmarks.main_job_numbers` with the command, machine and load of every
+    timing; the README block is its rendering (edit the JSON's source, not the README)."""
+    import json
+
+    from benchmarks import main_job_numbers as mj
+
+    d = json.loads(mj.RESULTS.read_text())
+    readme = mj.README.read_text()
+    block = mj.BEGIN + readme.split(mj.BEGIN, 1)[1].split(mj.END, 1)[0] + mj.END
+    assert block == mj.readme_block(d)
+    assert d["command"].startswith("jaxguide sweep studies/default.toml") and d["machine"]
+    assert {"sweep_cold", "report_cold", "sweep_warm", "report_warm", "sweep_again"} == set(d["timings_s"])
+    assert all(len(v) == 2 for v in d["timings_s"].values())       # (seconds, load)
+    # the recommendation's rule holds in the numbers: no recommended cell failed its hold-out
+    assert all(g["holdout"] is None or g["holdout"][0] == 0 for g in d["numbers"]["recommended"])

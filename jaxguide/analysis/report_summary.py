@@ -319,9 +319,14 @@ NONFINITE_TITLE = "non-finite engagements (numerical failures, listed apart)"
 
 
 def nonfinite_cause(run: Run, row) -> str:
-    """Why an engagement's state became non-finite, where the step explains it: the fixed step
-    beyond the stability edge of the range law's fast mode
+    """Why an engagement's state became non-finite, where the data explain it: it left the safe
+    set first (``t_violation``: outside (−a, b) the barrier law is singular), or the fixed step
+    is beyond the stability edge of the range law's fast mode
     (:func:`jaxguide.model.theory.max_stable_step`, c = max(a, b))."""
+    t_v = float(row["t_violation"]) if "t_violation" in row.index else math.nan
+    if math.isfinite(t_v):
+        return (f"left the safe set at t = {t_v:g} s (a violation), where the barrier law is "
+                "singular; the state then blew up")
     sim = (run.study or {}).get("sim") or {}
     dt, integrator = run.meta.get("dt", sim.get("dt")), sim.get("integrator", "rk4")
     if dt is None or not {"K1", "a", "b"} <= set(row.index):
