@@ -135,6 +135,7 @@ def test_cli_closing_line_names_gains():
     text = closing_lines(s, "95%")
     assert "recommended gains: K1 = " in text and "recommended cells" not in text
     assert "next: jaxguide certify" in text
+    assert text.splitlines()[-1] == "r.html"          # the last line is the report's path
 
 
 # ------------------------------------------------------------------ one computation per claim

@@ -137,7 +137,8 @@ def test_report_quiet_and_format_reach_the_library(monkeypatch, tmp_path, capsys
     def fake(run_dir, out, **kw):
         seen.update(kw)
         return dict(study="s", overall=dict(k=0, n=1, p_hat=0.0, ci_lo=0.0, ci_hi=0.9, upper=0.9),
-                    recommendation=dict(recommended_cells=[]), files=dict(html="r.html"))
+                    recommendation=dict(recommended_cells=[], recommended_gains=[],
+                                        rule="no recommendation"), files=dict(html="r.html"))
 
     monkeypatch.setattr(report, "build_report", fake)
     assert cli.main(["report", str(tmp_path), "--quiet", "--format", "svg"]) == 0

@@ -167,6 +167,9 @@ def test_cli_sensitivity_end_to_end(tmp_path, capsys):
     assert res["sensitivity"]["indices_file"] == str(out / "indices.csv")
     assert set(res["sensitivity"]["ranking"]) == set(sens.OUTPUTS)
     assert "What drives failures" in (out / "report" / "report.html").read_text()
+    # every index the section names carries its half-width
+    md = (out / "report" / "report.md").read_text().split("What drives failures", 1)[1]
+    assert re.search(r"\(-?\d\.\d\d ± \d\.\d\d\)", md), md[:400]
 
 
 def test_report_computes_missing_indices_once(tmp_path, monkeypatch):

@@ -20,8 +20,8 @@ from jaxguide.analysis.stats import ecdf
 
 def finite_rows(df: pd.DataFrame) -> tuple[pd.DataFrame, int]:
     """Rows whose state stayed finite (``nonfinite`` False), and how many were dropped: a
-    non-finite engagement's metrics froze at its last finite sample (often astronomically large
-    just before the blow-up), so distributions leave it out."""
+    non-finite engagement's streamed metrics stop updating where its state is flagged (often
+    astronomically large by then), so distributions leave it out."""
     bad = nonfinite_mask(df)
     return df[~bad], int(bad.sum())
 

@@ -142,7 +142,8 @@ def _nonfinite_item(s: ReportSummary) -> str | None:
     nf = s.overall.get("n_nonfinite", 0)
     if not nf:
         return None
-    cause = f"; the first (id {groups[0].records[0]['id']}): {groups[0].records[0]['cause']}" if groups else ""
+    first = groups[0].records[0] if groups else None
+    cause = f"; the first (id {first['id']}): {first['cause']}" if first else ""
     return (f"**Numerical failures**: {nf} of {s.overall['n']} engagements became non-finite "
             f"(counted as failures above; their metrics stop at the flag and rank nothing){cause}.")
 

@@ -52,8 +52,9 @@ def _ranking(table: pd.DataFrame) -> dict:
     for name, sub in first.groupby("output", sort=False):
         ok = sub.dropna(subset=[key]).sort_values(key, ascending=False)
         note = str(sub["note"].iloc[0]) if "note" in sub and len(sub) else ""
+        conf = ok[f"{key}_conf"] if f"{key}_conf" in ok else pd.Series(float("nan"), index=ok.index)
         out[str(name)] = {"inputs": ok["input"].tolist(), key: ok[key].round(4).tolist(),
-                          "note": note}
+                          f"{key}_conf": conf.round(4).tolist(), "note": note}
     return out
 
 
@@ -70,7 +71,10 @@ def sensitivity_summary(table: pd.DataFrame | None, run_dir) -> dict | None:
 def _top_line(rank: dict, key: str) -> str:
     if not rank["inputs"]:
         return rank["note"] or "undefined"
-    return ", ".join(f"{i} ({v:.2f})" for i, v in list(zip(rank["inputs"], rank[key]))[:3])
+    def one(i, v, c):       # an index above 1 (or below 0) is sampling error: say how much
+        return f"{i} ({v:.2f} ± {c:.2f})" if c == c else f"{i} ({v:.2f})"
+
+    return ", ".join(one(*t) for t in list(zip(rank["inputs"], rank[key], rank[f"{key}_conf"]))[:3])
 
 
 def section(doc: Doc, table: pd.DataFrame | None) -> None:

@@ -36,7 +36,8 @@ def cmd_report(args) -> int:
 
 def closing_lines(summary: dict, level: str) -> str:
     """The report's last lines: the failure count and interval, the recommended gains (not cell
-    numbers), the next command when the bound misses the target, the report's path."""
+    numbers), the next command when the bound misses the target, and last the path of
+    ``report.html`` alone."""
     o, rec = summary["overall"], summary["recommendation"]
     gains = "; ".join(", ".join(f"{k} = {v:g}" for k, v in g.items() if k != "cell")
                       + f" (cell {g['cell']})" for g in rec["recommended_gains"])
@@ -45,7 +46,7 @@ def closing_lines(summary: dict, level: str) -> str:
              f"recommended gains: {gains or 'none (' + rec['rule'] + ')'}"]
     if rec.get("next_command"):
         lines.append(f"next: {rec['next_command']}")
-    lines.append(f"-> {summary['files']['html']}")
+    lines.append(summary["files"]["html"])      # the last line: the page's path (README)
     return "\n".join(lines)
 
 
