@@ -52,9 +52,11 @@ def _numbers(summary: dict) -> dict:
     o, rec = summary["overall"], summary["recommendation"]
     hold = {int(r["cell"]): (int(r["k"]), int(r["n"])) for r in (summary["holdout"] or {}).get("table", [])}
     worst = summary["worst"]["groups"][0]["engagements"][0]
+    p90 = {int(c["cell"]): c["t_conv_p90"] for c in summary["cells"]}
     return dict(engagements=o["n"], failures=o["k"], violations=o["n_violated"],
                 nonfinite=o["n_nonfinite"], rate=o["p_hat"], ci=[o["ci_lo"], o["ci_hi"]],
-                upper=o["upper"], recommended=[dict(g, holdout=hold.get(int(g["cell"])))
+                upper=o["upper"], recommended=[dict(g, holdout=hold.get(int(g["cell"])),
+                                                    t_conv_p90=p90.get(int(g["cell"])))
                                                for g in rec["recommended_gains"]],
                 rule=rec["rule"], holdout_note=rec["holdout_note"],
                 worst=dict(id=worst["id"], margin_min=worst["margin_min"]),
@@ -92,8 +94,9 @@ def readme_block(d: dict) -> str:
     """The README's main-job block rendered from the JSON (the only place the numbers live)."""
     n, t = d["numbers"], d["timings_s"]
     gains = "; ".join(
-        ", ".join(f"{k} = {v:g}" for k, v in g.items() if k not in ("cell", "holdout"))
+        ", ".join(f"{k} = {v:g}" for k, v in g.items() if k not in ("cell", "holdout", "t_conv_p90"))
         + f" (cell {g['cell']}" + (f", hold-out {g['holdout'][0]}/{g['holdout'][1]}" if g["holdout"] else "")
+        + (f", p90 settling {g['t_conv_p90']:.3g} s" if g.get("t_conv_p90") is not None else "")
         + ")" for g in n["recommended"]) or f"none ({n['rule']})"
     ss = n["ss"]
     lines = [
