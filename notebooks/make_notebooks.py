@@ -443,15 +443,18 @@ distribution_plots.plot_margin_hist(df)'''),
     ("code", '''\
 distribution_plots.plot_ss_scatter(df)'''),
     ("code", '''\
-fin = df[df.status != "nonfinite"]
-ok = fin.ss_bound_corrected.notna()
-print(f"printed bound holds in {fin.ss_bound_holds.mean():.1%} of {len(fin)} finite engagements")
-print(f"corrected bound holds in {fin[ok].ss_bound_corrected_holds.mean():.1%} of {int(ok.sum())} "
+from jaxguide.model.metrics import ss_fractions   # the sweep's and the report's fractions
+
+f = ss_fractions(df)
+print(f"where both bounds are defined ({f['both_defined']} finite engagements): printed holds "
+      f"{f['printed_holds_both']:.1%}, corrected {f['corrected_holds_both']:.1%}")
+print(f"printed bound alone: holds in {f['printed_holds']:.1%} of the {f['printed_defined']} "
       "where it is defined")'''),
     ("md", """\
 ## The worst engagements, re-run
 
-Smallest `margin_min` first (non-finite first).  Each can be re-run exactly from the shell
+Smallest `margin_min` first among the finite engagements (the worst violations; non-finite
+ones are numerical failures, `cell_stats.nonfinite_engagements`).  Each can be re-run exactly from the shell
 with `jaxguide rerun RUN_DIR --id N --out DIR`; here the same with the Python API."""),
     ("code", '''\
 worst = cell_stats.worst_engagements(df, 3)
