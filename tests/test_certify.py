@@ -7,6 +7,7 @@ import json
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from jaxguide.analysis import certify as cf
@@ -141,3 +142,16 @@ def test_a_refused_certification_leaves_no_directory(tmp_path, kw, match):
         cf.run_certification(_GRID, tmp_path / "cert", args.pop("target_p"),
                              args.pop("confidence"), args.pop("max_samples"), **args)
     assert not (tmp_path / "cert").exists()
+
+
+def test_certify_draws_iid_whatever_the_studys_sampler(tmp_path):
+    """A Saltelli study's rows are one base point with one coordinate changed each: certify
+    replaces the sampler by i.i.d. random draws and records both in certificate.json."""
+    saltelli = dict(_GRID, sampler="saltelli", samples=3)    # D = 1: N (D + 2) = 3 per cell
+    raw = cf.iid_raw(cf.pinned_raw(load_study(saltelli), cell=0))
+    assert raw["sampler"] == "random" and "replicates" not in cf.iid_raw(dict(raw, replicates=2))
+    cert = cf.run_certification(saltelli, tmp_path / "c", 0.5, 0.9, 6, cell=0, batch=6)
+    assert cert["sampler"] == "random" and cert["study_sampler"] == "saltelli"
+    rows = pd.read_parquet(tmp_path / "c" / "batches" / "batch_0000" / "results.parquet")
+    assert rows["r0"].nunique() == len(rows) == 6          # independent draws, not a design
+    assert "sampler random" in (tmp_path / "c" / "certificate.html").read_text()

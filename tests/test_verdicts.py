@@ -150,7 +150,7 @@ def test_empty_steady_state_window_is_nan_and_not_evaluated(one_step_df):
     assert math.isnan(view.loc[0, "ss_bound_holds_rate"])    # old code: 0.0 or 1.0
     assert math.isnan(view.loc[0, "eps_ss_median"])
     summ = api.summarize(df)                                  # the sweep's printed summary
-    assert summ["ss_not_evaluated"] == len(df) and math.isnan(summ["ss_bound_holds"])
+    assert summ["ss_not_evaluated"] == len(df) and math.isnan(summ["ss_printed_holds"])
 
 
 def test_nonfinite_engagements_still_count_against_the_bound():
@@ -217,9 +217,9 @@ def test_no_certification_claim_from_a_non_iid_design():
 def test_replicate_interval_uses_the_sample_blocks():
     """Cell interval = failure_interval with replicate = sample // (samples / R)."""
     from jaxguide.analysis.intervals import failure_interval, replicate_ids  # noqa: local: test only
-    run = _run("sobol", 4, samples=40, cells=1, fail_p=0.3, seed=3)
+    run = _run("sobol", 4, samples=80, cells=1, fail_p=0.5, seed=3)   # ~10 failures per replicate
     cell = _summary(run)["cells"].iloc[0]
-    ref = failure_interval(metrics.failed(run.df), "sobol", replicate_ids(40, 4))
+    ref = failure_interval(metrics.failed(run.df), "sobol", replicate_ids(80, 4))
     assert cell["method"] == ref["method"] == "replicate-t"
     assert (cell["ci_lo"], cell["ci_hi"], cell["upper"]) == (ref["ci_lo"], ref["ci_hi"], ref["upper"])
 

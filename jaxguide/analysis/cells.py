@@ -211,13 +211,19 @@ def attach_axes(cells: pd.DataFrame, df: pd.DataFrame, axes: list[str]) -> pd.Da
 
 
 def worst_engagements(df: pd.DataFrame, n: int) -> pd.DataFrame:
-    """The n engagements with the smallest ``margin_min`` (non-finite ones first)."""
+    """The n worst engagements by ``margin_min`` among those whose state stayed finite
+    (:func:`jaxguide.model.metrics.worst_order`: the worst violations first); the non-finite
+    ones are :func:`nonfinite_engagements`."""
     if n <= 0 or not len(df):
         return df.iloc[:0]
-    key = pd.to_numeric(df["margin_min"], errors="coerce").fillna(-np.inf)
-    key = key.where(~nonfinite_mask(df), -np.inf)
-    order = np.argsort(key.to_numpy(), kind="stable")[:n]
-    return df.iloc[order]
+    return df.iloc[metrics.worst_order(df)[:n]]
+
+
+def nonfinite_engagements(df: pd.DataFrame, n: int) -> pd.DataFrame:
+    """The first n engagements (by id) whose state became non-finite (numerical failures)."""
+    if n <= 0 or not len(df):
+        return df.iloc[:0]
+    return df.iloc[metrics.nonfinite_positions(df)[:n]]
 
 
 def used_objectives(cells: pd.DataFrame) -> dict[str, str]:
@@ -247,27 +253,63 @@ _RANKING = (("upper", True), ("t_conv_tol", True), ("t_conv_p90", True), ("margi
             ("margin_worst", False), ("effort_tol", True), ("effort_median", True))
 
 
+def settles(cells: pd.DataFrame) -> pd.Series:
+    """Whether each cell settles: its 90th-percentile convergence time is finite (True where
+    the convergence time was not computed: NaN, nothing to decide on)."""
+    if "t_conv_p90" not in cells:
+        return pd.Series(True, index=cells.index)
+    t = pd.to_numeric(cells["t_conv_p90"], errors="coerce")
+    return t.isna() | np.isfinite(t)
+
+
+RECOMMEND_RULE = ("Pareto cells with no failure observed (k = 0) whose 90th-percentile "
+                  "convergence time is finite")
+
+
 def ranked_recommendation(cells: pd.DataFrame, mask=None) -> tuple[pd.DataFrame, str]:
     """The Pareto cells (``mask``, default :func:`recommend`) ranked (upper bound ↑, convergence
     time ↑, margin ↓, effort ↑: each by its tolerance bound, then its point estimate) with a
     ``recommended`` column, and the rule used.
 
-    Recommended: the Pareto cells without any observed failure (k = 0).  If every cell failed
-    somewhere, none is recommended (a cell that failed is not a safe choice, however rarely);
-    the rule says so and names the least bad Pareto cell, which stays first in the ranking.
+    Recommended: the Pareto cells without any observed failure (k = 0) that settle
+    (:func:`settles`: a cell whose p90 convergence time is ∞ leaves more than 10 % of its
+    engagements unsettled).  If none qualifies, none is recommended; the rule says why and
+    names the least bad Pareto cell, which stays first in the ranking.
     """
     ranked = cells[np.asarray(recommend(cells) if mask is None else mask, bool)].copy()
     order = {c: ascending for c, ascending in _RANKING if c in ranked}
     if order:
         ranked = ranked.sort_values(list(order), ascending=list(order.values()), na_position="last")
-    safe = ranked["k"] == 0
+    safe = (ranked["k"] == 0) & settles(ranked)
     ranked["recommended"] = safe.to_numpy()
     if safe.any():
-        return ranked, "Pareto cells with no failure observed (k = 0)"
+        return ranked, RECOMMEND_RULE
     if not len(ranked):
         return ranked, "no recommendation: no cell to rank"
-    which = ("every cell has" if not (cells["k"] == 0).any()
-             else "every Pareto cell (the failure-free ones are dominated) has")
-    rule = (f"no recommendation: {which} at least one failure (k > 0), so none is safe to "
-            f"recommend; least bad: cell {ranked['cell'].iloc[0]} (ranked first)")
+    if (ranked["k"] == 0).any():
+        which = "every failure-free Pareto cell leaves more than 10 % of its engagements unsettled"
+    elif (cells["k"] == 0).any():
+        which = ("every Pareto cell (the failure-free ones are dominated) has at least one "
+                 "failure (k > 0)")
+    else:
+        which = "every cell has at least one failure (k > 0)"
+    rule = (f"no recommendation: {which}, so none is safe to recommend; least bad: cell "
+            f"{ranked['cell'].iloc[0]} (ranked first)")
     return ranked, rule
+
+
+def with_holdout(ranked: pd.DataFrame, holdout: pd.DataFrame | None) -> pd.DataFrame:
+    """``ranked`` (:func:`ranked_recommendation`) after the hold-out: a recommended cell with a
+    failure in its hold-out (``holdout``: a ``cell`` and a ``k`` column) is not recommended any
+    more; ``holdout n`` / ``holdout k`` / ``holdout upper`` give the hold-out's numbers (NaN:
+    no hold-out)."""
+    out = ranked.copy()
+    for col in ("n", "k", "upper"):
+        out[f"holdout {col}"] = math.nan
+    if holdout is not None and len(holdout):
+        by_cell = holdout.set_index("cell")
+        known = out["cell"].isin(by_cell.index)
+        for col in ("n", "k", "upper"):
+            out.loc[known, f"holdout {col}"] = by_cell.loc[out.loc[known, "cell"], col].to_numpy(float)
+    out["recommended"] = out["recommended"].astype(bool) & ~(out["holdout k"] > 0)
+    return out

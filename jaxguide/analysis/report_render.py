@@ -18,15 +18,22 @@ from jaxguide.analysis import (report_correlation, report_map, report_regions, r
                                report_tolerance)
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
-from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
+from jaxguide.analysis.report_summary import (NONFINITE_TITLE, WORST_TITLE, Failed, NotDefined,
+                                              ReportSummary, with_axes)
+from jaxguide.model.theory import K2_CONDITION
 from jaxguide.study.runner import CHECK_TOLERANCE
 
 SS_REFS = (("ss_bound_printed_med", "printed bound (cell median)"),
            ("ss_bound_corrected_med", "corrected bound (cell median)"))
-CELL_COLUMNS = ("cell", "n", "k", "method", "n_nonfinite", "p_hat", "ci_lo", "ci_hi", "upper",
-                "rule_of_three", "margin_worst", "eps_ss_median", "eps_ss_p95", "effort_median",
-                "t_conv_settled", "t_conv_median", "t_conv_p90", "eps_ss_tol", "t_conv_tol",
-                "margin_tol", "effort_tol", "tol_note")
+#: the per-cell columns a reader needs first (the rest: the collapsed full table, cells.csv)
+CELL_COLUMNS = ("cell", "n", "k", "upper", "margin_worst", "t_conv_p90", "t_conv_tol")
+CELLS_CSV = "cells.csv"
+
+
+#: the effort metric, named with its integrand and unit wherever the report prints it
+EFFORT_TEXT = ("∫ J dt over the run, J = √((a^γ/w1)² + (a^χ/w2)²) the allocation cost of "
+               "Section III-C, in m/s")
+EFFORT_LABEL = r"median effort $\int J\,dt$ (m/s)"
 
 
 def fmt_p(v) -> str:
@@ -73,32 +80,51 @@ def _rate_item(s: ReportSummary) -> str:
 
 
 def _recommend_item(s: ReportSummary) -> str:
-    cells = s.recommendation.recommended_cells
+    rec = s.recommendation
+    cells = rec.recommended_cells
     if not cells:
-        return f"**No recommended gains**: {s.recommendation.rule}."
-    top = s.cells.loc[s.cells["cell"] == cells[0]].iloc[0]
-    text = (f"**Recommended gains**: cell {int(top['cell'])}{_axes_note(s.run.axes, top)}, "
-            f"{_failures(top['k'])} in {int(top['n'])}, upper bound {fmt_p(top['upper'])} "
-            "(chosen on the same samples: optimistic)")
+        text = f"**No recommended gains**: {rec.rule}."
+        return text + (f" {rec.holdout_note}." if rec.holdout_note else "")
+    top = rec.ranked.loc[rec.ranked["cell"] == cells[0]].iloc[0]
+    text = (f"**Recommended gains**: {_gains(rec, cells[0])}, {_failures(top['k'])} in "
+            f"{int(top['n'])}, upper bound {fmt_p(top['upper'])} (chosen on the same samples: "
+            "optimistic)")
     if isinstance(s.holdout, Failed):
-        return text + f"; the hold-out run failed ({s.holdout.error})."
-    if s.holdout is None or not len(s.holdout.table):
-        return text + "; no hold-out check (`--holdout N`)."
-    h = s.holdout.table.iloc[0]      # the top recommended cell: the hold-out runs them in order
-    return (text + f"; **hold-out** ({int(h['n'])} fresh samples): {_failures(h['k'])}, "
-            f"upper bound {fmt_p(h['upper'])}.")
+        text += f"; the hold-out run failed ({s.holdout.error})"
+    elif pd.notna(top.get("holdout n", math.nan)):
+        text += (f"; **hold-out** ({int(top['holdout n'])} fresh samples): "
+                 f"{_failures(top['holdout k'])}, upper bound {fmt_p(top['holdout upper'])}")
+    else:
+        text += "; no hold-out check (`--holdout N`)"
+    if len(cells) > 1:
+        text += ". Also recommended: " + "; ".join(_gains(rec, c) for c in cells[1:])
+    if rec.holdout_note:
+        text += f". {rec.holdout_note[0].upper()}{rec.holdout_note[1:]}"
+    if rec.next_command:
+        text += (f". The bound {fmt_p(rec.bound)} does not reach the target "
+                 f"{s.options.target_p:g}: certify it with the command below")
+    return text + "."
+
+
+def _gains(rec, cell) -> str:
+    """``K1 = 0.006, K2 = 40 (cell 23)``: a recommended cell by its gains."""
+    g = ", ".join(f"{k} = {rp.fmt_value(v)}" for k, v in rec.gains(cell).items())
+    return f"{g} (cell {int(cell)})" if g else f"cell {int(cell)}"
 
 
 def _ss_item(s: ReportSummary) -> str:
-    parts = [f"the {label} bound holds in {v:.1%}" for label in ("printed", "corrected")
-             if (v := s.ss.get(f"{label}_holds_fraction")) is not None]
-    ne = s.ss.get("not_evaluated", 0)
+    f, ne = s.ss.get("fractions") or {}, s.ss.get("not_evaluated", 0)
     apart = (f" ({ne} finite engagement(s) not evaluated: empty ε_ss window, "
              "ss_fraction × n_steps < 1)") if ne else ""
-    if not parts:
+    if not f.get("printed_defined"):
         return f"**Steady-state bound**: not evaluated (no defined bound or no ε_ss){apart}."
-    return ("**Steady-state bound**: " + ", ".join(parts)
-            + f" of the finite engagements where it is defined and evaluated{apart}.")
+    text = "**Steady-state bound**: "
+    if f["both_defined"]:
+        text += (f"of the {f['both_defined']} finite engagements where both bounds are defined, "
+                 f"the printed bound holds in {f['printed_holds_both']:.1%} and the corrected "
+                 f"bound in {f['corrected_holds_both']:.1%}; ")
+    return text + (f"the printed bound alone holds in {f['printed_holds']:.1%} of the "
+                   f"{f['printed_defined']} where it is defined{apart}.")
 
 
 def _verdicts_item(s: ReportSummary) -> str | None:
@@ -123,12 +149,26 @@ def _verdicts_item(s: ReportSummary) -> str | None:
 
 
 def _worst_item(s: ReportSummary) -> tuple[str | None, list[str]]:
-    if not s.worst.groups or not s.worst.groups[0].records:
+    groups = [g for g in s.worst.groups if g.records]
+    if not groups or groups[0].title != WORST_TITLE:
         return None, []
-    rec = s.worst.groups[0].records[0]
-    return (f"**Worst engagement**: id {rec['id']} (cell {rec['cell']}, {rec['status']}, "
-            f"margin_min {rp.fmt_value(rec['margin_min'])} m); re-run it with the command "
-            "below."), [rec["command"]]
+    rec = groups[0].records[0]
+    kind = "violation" if rec["status"] == "violated" else "closest call, no violation"
+    return (f"**Worst engagement** (the worst {kind} by margin among finite engagements): id "
+            f"{rec['id']} (cell {rec['cell']}, margin_min {rp.fmt_value(rec['margin_min'])} m); "
+            "re-run it with the command below."), [rec["command"]]
+
+
+def _nonfinite_item(s: ReportSummary) -> str | None:
+    """The numerical failures, apart from the worst engagement, with the first one's cause."""
+    groups = [g for g in s.worst.groups if g.title == NONFINITE_TITLE and g.records]
+    nf = s.overall.get("n_nonfinite", 0)
+    if not nf:
+        return None
+    first = groups[0].records[0] if groups else None
+    cause = f"; the first (id {first['id']}): {first['cause']}" if first else ""
+    return (f"**Numerical failures**: {nf} of {s.overall['n']} engagements became non-finite "
+            f"(counted as failures above; their metrics stop at the flag and rank nothing){cause}.")
 
 
 def _warnings(s: ReportSummary) -> list[str]:
@@ -139,9 +179,9 @@ def _warnings(s: ReportSummary) -> list[str]:
         bad = ~df["k2_condition_met"].astype(bool)
         if bad.any():
             n_cells = df.loc[bad, "cell"].nunique() if "cell" in df else 1
-            out.append(f"Warning: the paper's condition on K2 (K2 > sup|Δ|) is not met in "
-                       f"{int(bad.sum())} of {len(df)} engagements ({n_cells} cell(s)): the "
-                       "barrier guarantee is not proven there.")
+            out.append(f"Warning: {K2_CONDITION} is not met in {int(bad.sum())} of {len(df)} "
+                       f"engagements ({n_cells} cell(s); Δ̄ up to {s.k2_threshold:.3g} m/s²): "
+                       "the barrier guarantee is not proven there.")
     if s.verdicts.get("check_warning"):
         out.append(f"Warning: the convergence check's bound on changed verdicts, "
                    f"{fmt_p(s.verdicts['check_upper'])}, exceeds the "
@@ -154,16 +194,26 @@ def _warnings(s: ReportSummary) -> list[str]:
     return out
 
 
+def _per_cell(cells: pd.DataFrame) -> str:
+    """``400`` when every cell has 400 engagements, else ``380 to 400``."""
+    n = pd.to_numeric(cells["n"], errors="coerce") if len(cells) else pd.Series([0])
+    lo, hi = int(n.min()), int(n.max())
+    return f"{lo}" if lo == hi else f"{lo} to {hi}"
+
+
 def _verdict(doc: Doc, s: ReportSummary) -> None:
     """The box at the top: what a reader can act on in ten seconds."""
-    run, cert = s.run, s.certification
+    run = s.run
     desc = run.study.get("description") if isinstance(run.study, dict) else None
     axes = ", ".join(f"`{a}`" for a in run.axes) or "no grid axis"
     study = (f"**Study** `{run.name}`{f' ({desc})' if desc else ''}: {len(s.df)} engagements in "
-             f"{len(s.cells)} grid cell(s) over {axes}, at least {cert['samples_per_cell']} per cell.")
+             f"{len(s.cells)} grid cell(s) over {axes}, {_per_cell(s.cells)} per cell.")
     worst, code = _worst_item(s)
     items = [study, _rate_item(s), _verdicts_item(s), report_regions.summary_item(s),
-             _recommend_item(s), report_tolerance.summary_item(s), _ss_item(s), worst]
+             _recommend_item(s), report_tolerance.summary_item(s), _ss_item(s), worst,
+             _nonfinite_item(s)]
+    if s.recommendation.next_command:
+        code = [s.recommendation.next_command, *code]
     doc.summary([i for i in items if i], _warnings(s), code)
 
 
@@ -215,14 +265,27 @@ def _cells_section(doc: Doc, s: ReportSummary) -> None:
           f"1 − β^(1/n); replicate-t / clopper-pearson-pooled / none: non-i.i.d. design, see "
           f"the interval_note in summary.json), rule_of_three = 3/n (i.i.d., k = 0 only); margins, "
           "ε_ss in m; ε_ss over finite engagements; margin_worst = −∞ if a cell has a non-finite "
-          "engagement (its metrics froze at the last finite sample); `*_tol`: the tolerance "
-          "bounds (next section), `tol_note` says where one is undefined.")
+          "engagement (a numerical failure: its metrics stop updating at the flag); `*_tol`: "
+          "the tolerance bounds (their section), `tol_note` says where one is undefined.")
     doc.table(with_axes(cells, CELL_COLUMNS, s.run.axes), fmt=_p_fmt("rule_of_three"))
+    doc.p(f"Every column of every cell: the full table below (collapsed) and `{CELLS_CSV}` "
+          "beside this report.")
+    doc.table(cells, fmt=_p_fmt("rule_of_three"), collapsed=f"Full per-cell table "
+              f"({len(cells.columns)} columns; also `{CELLS_CSV}`)")
 
 
 # ====================================================================== grid maps
 
-def _grid_specs(cells: pd.DataFrame) -> list:
+def conv_caption(conv_note: str) -> str:
+    """The convergence-time map's caption, from the definition the report prints
+    (``conv_note``: streamed for every engagement, or re-simulated per cell) and the colours
+    :func:`jaxguide.analysis.report_plots.plot_grid_metric` gives ∞ and NaN."""
+    scope = conv_note.split(",", 1)[0].removeprefix("for ")
+    return (f"Median convergence time per cell, over {scope}; ∞ (the darkest colour, the "
+            "scale's top end): the cell's median engagement never settles; grey: not computed.")
+
+
+def _grid_specs(cells: pd.DataFrame, conv_note: str = "") -> list:
     """(figure name, column, label, plot keywords, caption) of the per-cell maps (drawn where
     the column has a value)."""
     margins = pd.to_numeric(cells.get("margin_worst", pd.Series(dtype=float)),
@@ -246,10 +309,10 @@ def _grid_specs(cells: pd.DataFrame) -> list:
          dict(cmap="coolwarm", center=0.0),
          "Ratio of the 95th-percentile ε_ss to the printed bound (log10; > 0: "
          "the bound is exceeded by at least 5 % of the cell). Grey: bound 0 or ε_ss 0."),
-        ("grid_effort", "effort_median", r"median effort $\int J\,dt$", dict(cmap="magma_r"),
-         "Median control effort per cell."),
+        ("grid_effort", "effort_median", EFFORT_LABEL, dict(cmap="magma_r"),
+         f"Median control effort per cell: {EFFORT_TEXT}."),
         ("grid_t_conv", "t_conv_median", "median convergence time (s)", dict(cmap="viridis_r"),
-         "Median convergence time of the re-simulated engagements per cell (grey: not settled)."),
+         conv_caption(conv_note)),
     ]
 
 
@@ -268,7 +331,7 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = cells["eps_ss_p95"] / cells["ss_bound_printed_med"]
         cells["ss_ratio_log10"] = np.log10(ratio.where(ratio > 0))
-    for name, col, label, kw, caption in _grid_specs(cells):
+    for name, col, label, kw, caption in _grid_specs(cells, s.conv_note):
         if col in cells and cells[col].notna().any():
             doc.figure(name, caption, rp.plot_grid_metric, cells, axes, col, label=label, **kw)
 
@@ -278,6 +341,9 @@ def _grid_section(doc: Doc, s: ReportSummary) -> None:
 def _sensitivity_section(doc: Doc, s: ReportSummary) -> None:
     doc.h(1, "Gain sensitivities")
     sens = s.sensitivities
+    if isinstance(sens, NotDefined):
+        doc.p(f"Not computed: {sens.reason}.")
+        return
     if isinstance(sens, Failed):
         doc.p(f"**Gain sensitivities failed** ({sens.error}); the rest of the report "
               "is unaffected.")
@@ -411,7 +477,12 @@ def _worst_section(doc: Doc, s: ReportSummary) -> None:
     for number, group in enumerate(worst.groups, start=1):
         doc.h(2, f"Worst {len(group.rows)}: {group.title}")
         doc.table(group.table)
-        if worst.resimulated:
+        resimulated = worst.resimulated and group.title == WORST_TITLE
+        if group.title == NONFINITE_TITLE:
+            doc.p("Numerical failures: the state was flagged non-finite and the streamed metrics "
+                  "stopped updating there, so their margins rank nothing and no figure is drawn "
+                  "(a blow-up's scale hides the law); `cause` says why where the step explains it.")
+        if resimulated:
             n_bad = group.n_differ
             doc.p("`rerun margin_min`: the engagement re-simulated for this report (same "
                   "parameters and key, trajectory recorded); it should equal `margin_min`."
@@ -421,7 +492,7 @@ def _worst_section(doc: Doc, s: ReportSummary) -> None:
         doc.p("Re-run one exactly (same parameters, same key; full trajectory, figures and a "
               "comparison with the stored metrics) with:")
         doc.code("\n".join(rec["command"] for rec in group.records))
-        if worst.resimulated:
+        if resimulated:
             _worst_figures(doc, s, group, number, plotted)
 
 
@@ -438,7 +509,7 @@ def objective_labels(confidence: float) -> dict:
             "t_conv_tol": f"time by which {share} of engagements settle, {pct} upper tolerance "
                           "bound (s; ∞ if too many never settle; ↓)",
             "margin_worst": "worst margin min(b − ε, ε + a) over the cell (m, ↑)",
-            "effort_median": "median effort ∫J dt (↓)",
+            "effort_median": f"median effort ({EFFORT_TEXT}; ↓)",
             "t_conv_p90": "90th-percentile convergence time (s; ∞ if > 10 % never settle; ↓)"}
 
 
@@ -451,8 +522,11 @@ def _recommend_section(doc: Doc, s: ReportSummary) -> None:
           "optimistic (selection bias). Use `--holdout N` for an independent check.")
     doc.p(f"**Recommended**: {rec.rule}, ranked by upper bound, then convergence time, margin "
           "and effort, each by its tolerance bound and then (ties, or the bound undefined in "
-          "every cell) its point estimate (the order of the table). The rest of the Pareto set "
-          "trades safety for effort or speed.")
+          "every cell) its point estimate (the order of the table); a cell with a failure in "
+          "its hold-out is not recommended. The rest of the Pareto set trades safety for "
+          "effort or speed.")
+    if rec.holdout_note:
+        doc.p(f"**Hold-out**: {rec.holdout_note}.")
     doc.table(rec.table, fmt={"upper": fmt_p})
     if len(cells) > 1 and {"upper", "margin_worst"} <= set(cells):
         doc.figure("pareto", "Grid cells in the (upper bound, worst margin) plane; red: the "

@@ -61,6 +61,23 @@ def run_seed(run: Run) -> int:
     return 0
 
 
+#: the streams of fresh seeds derived from a run's (:func:`fresh_seed`)
+HOLDOUT_STREAM, CERTIFY_STREAM = 0x401D, 0xCE27
+
+
+def fresh_seed(seed: int, stream: int, index: int = 0) -> int:
+    """A seed in [0, 2**31) hashed from (``seed``, ``stream``, ``index``): independent of the run
+    at ``seed`` and of a run at any other study seed (``seed + 1`` included), so fresh samples
+    drawn with it never repeat a sweep's."""
+    return int(np.random.SeedSequence([int(seed), int(stream), int(index)]).generate_state(1)[0]
+               % 2**31)
+
+
+def holdout_seed(seed: int) -> int:
+    """The hold-out's seed for a run at ``seed`` (:func:`fresh_seed`, stream ``HOLDOUT_STREAM``)."""
+    return fresh_seed(seed, HOLDOUT_STREAM)
+
+
 def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_DT,
                   chunk: int = RERUN_CHUNK):
     """Re-simulate engagements (rows of the results table, each with its own key): ``(metrics,
@@ -142,21 +159,27 @@ def balanced_chunk(n: int, max_chunk: int) -> int:
     return integrate.lanes_multiple(-(-n // n_chunks), len(jax.local_devices()))
 
 
-def holdout_runs(run: Run, cells: list[dict], n: int, seed: int) -> list[pd.DataFrame]:
+def holdout_runs(run: Run, cells: list[dict], n: int, seed: int,
+                 progress=None) -> list[pd.DataFrame]:
     """Fresh samples of grid cells (``cells``: one ``axis_values`` dict of :func:`pin_study`
     each): one results table per cell, in their order.  The pinned tables run stacked, one plan
     per simulator configuration (ids renumbered, so each cell gets its own random inputs), in
-    :func:`balanced_chunk` chunks (the results do not depend on the chunk)."""
+    :func:`balanced_chunk` chunks (the results do not depend on the chunk).  ``progress(done,
+    total)``: called as chunks finish, over all the cells' engagements."""
     plans = [expand(load_study(pin_study(run.study, vals, n, seed))) for vals in cells]
     by_config: dict = {}    # cells whose simulator settings differ (random inputs) run apart
     for i, p in enumerate(plans):
         by_config.setdefault(p.config, []).append(i)
     out: list = [None] * len(plans)
+    done, total = 0, n * len(plans)
     for idx in by_config.values():
         table = pd.concat([plans[i].table for i in idx], ignore_index=True)
         table["id"] = np.arange(len(table), dtype=np.int64)
         chunk = balanced_chunk(len(table), max(plans[idx[0]].study.chunk, HOLDOUT_CHUNK))
-        results = run_plan(dataclasses.replace(plans[idx[0]], table=table), out=None, chunk=chunk)
+        tick = None if progress is None else (lambda p, d=done: progress(d + p.done, total))
+        results = run_plan(dataclasses.replace(plans[idx[0]], table=table), out=None, chunk=chunk,
+                           progress=tick)
+        done += len(table)
         for j, i in enumerate(idx):
             out[i] = results.iloc[j * n:(j + 1) * n]
     return out
