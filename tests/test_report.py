@@ -312,7 +312,9 @@ def test_summary_numbers_without_rendering(run_dir, built):
     assert s.conv_note == "not computed" and "t_conv" not in s.df   # conv_samples=0
     ss = s.ss["table"][0]
     assert ss["bound"] == "printed" and ss["finite engagements"] == int((~df["nonfinite"]).sum())
-    held = df.loc[~df["nonfinite"] & df["ss_bound_printed"].notna(), "ss_bound_holds"]
+    # evaluated: finite, and the ε_ss window held samples (a run stopped at a crossing before
+    # the window has none)
+    held = df.loc[metrics.ss_evaluated(df) & df["ss_bound_printed"].notna(), "ss_bound_holds"]
     assert ss["fraction holds"] == pytest.approx(held.mean())
     assert [r["id"] for r in s.worst.groups[0].records] == C.worst_engagements(df, 2)["id"].tolist()
     assert not s.worst.resimulated and s.worst.rerun_error is None

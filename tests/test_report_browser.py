@@ -34,10 +34,11 @@ needs_browser = pytest.mark.skipif(
 
 
 def _small_default_study(path: Path) -> Path:
-    """studies/default.toml with 2 samples per cell and 3 s of flight (same grid and inputs)."""
+    """studies/default.toml with 2 samples per cell and 40 s of flight (same grid and inputs;
+    long enough to settle, else no cell is recommended)."""
     text = (ROOT / "studies" / "default.toml").read_text()
     text = re.sub(r"(?m)^samples = \d+", "samples = 2", text)
-    text = re.sub(r"(?m)^tf = [0-9.]+", "tf = 3.0", text)
+    text = re.sub(r"(?m)^tf = [0-9.]+", "tf = 40.0", text)
     text = re.sub(r"(?m)^chunk = \d+", "chunk = 64", text)
     path.write_text(text)
     return path
@@ -65,7 +66,7 @@ def test_report_opens_with_the_verdict(report_html):
     box = text[order[0]:order[1]]
     for words in ("Failure rate", "failures = violations + non-finite", "Recommended gains",
                   "hold-out", "Steady-state bound", "Worst engagement", "jaxguide rerun ",
-                  "Warning: the paper&#39;s condition on K2"):
+                  "the paper&#39;s K2 condition, Δ̄"):
         assert words in box, words
     assert text.rindex("<details") > text.rindex("<section")   # provenance is the last section
 

@@ -376,7 +376,8 @@ def test_nan_state_is_flagged_not_counted_as_a_collision(what):
     for gps in (1, 5):
         m, _ = run(p.replace(guidance_period_steps=gps), SimConfig.from_duration(1.0, 0.01))
         # eps_ss is undefined (NaN, not 0): the state went non-finite before its window had a sample
-        finite = [k for k in metrics.METRIC_NAMES if k not in ("t_violation", "eps_ss", "t_settle")]
+        finite = [k for k in metrics.METRIC_NAMES
+                  if k not in ("t_violation", "eps_ss", "eps_ss_max", "t_settle")]
         assert m["nonfinite"] and all(np.isfinite(m[k]) for k in finite) and np.isnan(m["eps_ss"])
         assert m["t_settle"] == np.inf   # a non-finite state never settles
         assert not m["violated"] and np.isnan(m["t_violation"])

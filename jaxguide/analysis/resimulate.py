@@ -21,6 +21,7 @@ from jaxguide.sim import trajectory
 from jaxguide.sim.batching import batches
 from jaxguide.sim.draws import engagement_keys
 from jaxguide.sim.validation import InputError
+from jaxguide.study import refine
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import Run
 from jaxguide.study.runner import run_plan
@@ -83,29 +84,36 @@ def simulate_rows(run: Run, rows: pd.DataFrame, sample_dt: float = RERUN_SAMPLE_
     """Re-simulate engagements (rows of the results table, each with its own key): ``(metrics,
     trajs)``, the metrics (index of ``rows``) from the sweep's metrics-only program (bit for bit
     the stored rows) and the trajectory tables (:func:`jaxguide.sim.trajectory.to_frame`) from the
-    recording one.  Fixed-shape batches of ``chunk`` (the last one padded): one compile per
-    ``sample_dt``."""
+    recording one.  A row whose verdict was refined runs at the step that decided it
+    (``resolved_dt``, :mod:`jaxguide.study.refine`).  Fixed-shape batches of ``chunk`` (the last
+    one padded): one compile per ``sample_dt`` and step."""
     if not len(rows):
         return pd.DataFrame(columns=METRIC_NAMES), []
     st = run_study_of(run)
-    metrics_cfg = dataclasses.replace(run_config(run, study=st), save_stride=None)
-    cfg = dataclasses.replace(metrics_cfg, save_stride=max(1, int(round(sample_dt / st.dt))))
-    mparts, trajs = [], []
-    for lo, hi, idx in batches(len(rows), chunk):
-        part, padded = rows.iloc[lo:hi], rows.iloc[idx]
-        params = params_from_table(padded)
-        keys = engagement_keys(st.seed, padded["id"].to_numpy())
-        m, _ = jax.block_until_ready(integrate.simulate_batch(keys, params, metrics_cfg))
-        _, traj = jax.block_until_ready(integrate.simulate_batch(keys, params, cfg))
-        mparts.append(pd.DataFrame({k: np.asarray(m[k])[: len(part)] for k in METRIC_NAMES},
-                                   index=part.index))
-        traj = {k: np.asarray(v) for k, v in traj.items()}
-        host = params_from_table(part, host=True)
-        for i in range(len(part)):
-            one = {k: v[i] for k, v in traj.items()}
-            p_i = jax.tree_util.tree_map(lambda x: x[i], host)
-            trajs.append(trajectory.to_frame(one, p_i, cfg))
-    return pd.concat(mparts), trajs
+    base = dataclasses.replace(run_config(run, study=st), save_stride=None)
+    factor = (np.rint(st.dt / rows["resolved_dt"].to_numpy(float)).astype(int)
+              if "resolved_dt" in rows else np.ones(len(rows), int))
+    mparts, trajs = [], {}
+    for f in np.unique(factor):
+        group = refine.finer_rows(rows[factor == f], int(f), st.sets_guidance_period)
+        metrics_cfg = refine.finer(base, int(f))
+        cfg = dataclasses.replace(metrics_cfg,
+                                  save_stride=max(1, int(round(sample_dt / st.dt))) * int(f))
+        for lo, hi, idx in batches(len(group), chunk):
+            part, padded = group.iloc[lo:hi], group.iloc[idx]
+            params = params_from_table(padded)
+            keys = engagement_keys(st.seed, padded["id"].to_numpy())
+            m, _ = jax.block_until_ready(integrate.simulate_batch(keys, params, metrics_cfg))
+            _, traj = jax.block_until_ready(integrate.simulate_batch(keys, params, cfg))
+            mparts.append(pd.DataFrame({k: np.asarray(m[k])[: len(part)] for k in METRIC_NAMES},
+                                       index=part.index))
+            traj = {k: np.asarray(v) for k, v in traj.items()}
+            host = params_from_table(part, host=True)
+            for i, label in enumerate(part.index):
+                one = {k: v[i] for k, v in traj.items()}
+                p_i = jax.tree_util.tree_map(lambda x: x[i], host)
+                trajs[label] = trajectory.to_frame(one, p_i, cfg)
+    return pd.concat(mparts).loc[rows.index], [trajs[label] for label in rows.index]
 
 
 def convergence_time(traj: pd.DataFrame, a: float, b: float,

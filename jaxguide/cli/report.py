@@ -3,10 +3,21 @@
 
 from __future__ import annotations
 
+import json
+
 from jaxguide.analysis import sizes
 from jaxguide.cli import args as checks
 from jaxguide.model import names
 from jaxguide.sim.errors import check_engagements
+
+
+def _run_cells(run_dir) -> int:
+    """The run's grid cells (meta.json, read without JAX; 1 if it cannot be read: the report's
+    own reader then names the damaged file)."""
+    try:
+        return max(1, int(json.loads((run_dir / "meta.json").read_text())["n_cells"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return 1
 
 
 def cmd_report(args) -> int:
@@ -18,8 +29,11 @@ def cmd_report(args) -> int:
             checks.check_int(flag, value, lowest)
     checks.check_probability("--confidence", args.confidence)
     sizes.check_target_p("--target-p", args.target_p)
-    check_engagements("--holdout", args.holdout * args.holdout_cells,
-                      f"{args.holdout} samples x {args.holdout_cells} cells (--holdout-cells)")
+    cells = args.holdout_cells if args.holdout_cells is not None else _run_cells(run_dir)
+    check_engagements("--holdout", args.holdout * cells,
+                      f"{args.holdout} samples x {cells} cells" + (
+                          " (--holdout-cells)" if args.holdout_cells is not None else
+                          " (at most every cell is recommended; --holdout-cells limits it)"))
     for flag, value in (("--worst", args.worst), ("--conv-samples", args.conv_samples)):
         check_engagements(flag, value, "re-simulated engagements")
     if args.conv_tol is not None:
