@@ -46,3 +46,33 @@ def strict_x64():
 def rng():
     """A seeded NumPy generator (each test gets the same stream)."""
     return np.random.default_rng(20240607)
+
+
+#: Tests of more than ~20 s on 2 cores that repeat what a faster test checks on a smaller
+#: case (several device counts, a cluster, a kill-and-resume, a long search): marked slow,
+#: so the default run (``-m "not slow"``, the README's and CI's) stays under 12 minutes.
+#: Run them with ``pytest -m slow``.  Measured: ``pytest --durations=60``.
+SLOW = {
+    "test_sweep.py::test_resume_after_kill_equals_uninterrupted",
+    "test_sweep.py::test_two_devices_bitwise_equal_one_device",
+    "test_map.py::test_holm_over_cells_controls_the_map_wide_error_and_per_cell_verdicts_do_not",
+    "test_map_dask.py::test_map_on_dask_equals_local_bitwise_and_resumes",
+    "test_map_dask.py::test_sensitivity_on_dask_equals_local",
+    "test_dask.py::test_cluster_sweep_equals_local_run_bitwise",
+    "test_falsify.py::test_searches_and_rerun",
+    "test_falsify.py::test_gain_sensitivities_match_fd",
+    "test_falsify.py::test_tune_gains_improves_soft_margin",
+    "test_falsify.py::test_tune_gains_effort_penalty",
+    "test_falsify.py::test_forward_sensitivities_without_differences_equal_with",
+    "test_speed_paths.py::test_four_host_devices_on_two_cores_bitwise",
+    "test_speed_paths.py::test_gpu_script_cpu_dry_run",
+    "test_speed_paths.py::test_cli_compile_cache_written_and_opt_out",
+    "test_cli.py::test_reproduce_both_laws",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.nodeid.split("/")[-1].split("[")[0]
+        if name in SLOW:
+            item.add_marker(pytest.mark.slow)
