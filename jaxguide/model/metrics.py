@@ -95,6 +95,7 @@ class Accumulator(NamedTuple):
     ss_abs_max: jnp.ndarray     # max |ε| over the steady-state window
     resolution: jnp.ndarray     # running max of resolution_indicator
     proximity: jnp.ndarray      # running max of proximity_indicator
+    stl: tuple = ()             # requirement node states (jaxguide.stl.stream), () without
 
     @property
     def stopped(self):
@@ -174,6 +175,13 @@ def proximity_indicator(eps, rdot, bounds: Bounds, dt):
     return jnp.where(margin > 0, jnp.abs(rdot) * dt / jnp.where(margin > 0, margin, 1.0), 0.0)
 
 
+def folds(acc: Accumulator, eps, v_err, cmd: Command, active=True):
+    """``(running, go)``: the run had not stopped before this sample (and the step is not
+    padding), and the sample is folded in (running and finite)."""
+    running = active & ~acc.stopped
+    return running, running & jnp.isfinite(eps) & jnp.isfinite(v_err) & jnp.isfinite(cmd.J)
+
+
 def update(acc: Accumulator, t, r, v_err, cmd: Command, bounds: Bounds, dt,
            in_ss_window, active=True, *, rdot, speeds, turn, K1) -> Accumulator:
     """Fold in the sample at time t (state after a step flown with ``cmd``).
@@ -186,12 +194,10 @@ def update(acc: Accumulator, t, r, v_err, cmd: Command, bounds: Bounds, dt,
     of a running engagement.
     """
     eps = r - bounds.r_d
-    finite = jnp.isfinite(eps) & jnp.isfinite(v_err) & jnp.isfinite(cmd.J)
-    running = active & ~acc.stopped
-    nonfinite = acc.nonfinite | (running & ~finite)
+    running, go = folds(acc, eps, v_err, cmd, active)
+    nonfinite = acc.nonfinite | (running & ~go)
     # Every field below is its own loop over the batch (XLA's CPU fusion has one output per
     # loop) and copies cheap producers into each.
-    go = running & finite
     crossing = go & _outside(eps, bounds)
 
     def upd(old, new):

@@ -356,6 +356,9 @@ class SimConfig:
             bit the earlier hold.
         lag: the lagged plant lags the inertial acceleration ``"vector"`` (default) or the
             body ``"component"`` triple (a^r, a^γ, a^χ) (the pre-issue-15 lag).
+        requirements: ``(name, formula)`` pairs of STL requirements whose robustness the
+            scan streams (:mod:`jaxguide.stl`); () streams none (the barrier verdict is
+            the metrics' own).
     """
 
     dt: float = 0.01
@@ -371,6 +374,7 @@ class SimConfig:
     target_profile_points: int = 0
     hold: HoldConvention = "inertial"
     lag: LagMode = "vector"
+    requirements: tuple = ()
 
     @property
     def tf(self) -> float:

@@ -38,6 +38,7 @@ from jaxguide.model.params import EngagementParams, SimConfig
 from jaxguide.sim import hifi
 from jaxguide.sim.draws import key_words
 from jaxguide.sim.stepkit import make_kinematic_step
+from jaxguide.stl import stream as stl_stream
 
 #: Rows per vector register at the widest ISA (AVX-512, float32).  Every batch a
 #: sweep, a rerun or a report computes holds a multiple of this many rows per
@@ -104,6 +105,18 @@ def exit_block(n_steps: int) -> int | None:
     return best if best >= MIN_EXIT_BLOCK else None
 
 
+def finalize(acc, params: EngagementParams, config: SimConfig, k_done=None) -> dict:
+    """The metric dict, with the requirements' ``robustness.<name>`` / ``satisfied.<name>``
+    when the configuration streams any (:mod:`jaxguide.stl.stream`; ``k_done``: the last
+    sample of a scan that ended early)."""
+    m = metrics.finalize(acc, params.bounds, config.dt)
+    if config.requirements:
+        pl = stl_stream.plan(config.requirements, config.dt, config.n_steps)
+        stl = acc.stl if k_done is None else stl_stream.flush(pl, acc.stl, k_done)
+        m.update(stl_stream.finalize(pl, stl, acc.nonfinite))
+    return m
+
+
 def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
     """The simulator on parameters of any batch shape (3-vectors ``(3, *batch)``).
 
@@ -124,8 +137,8 @@ def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
             carry, _ = jax.lax.scan(step, carry, j * block_len + jnp.arange(block_len, dtype=jnp.int32))
             return j + 1, carry
 
-        _, carry = jax.lax.while_loop(running, advance, (jnp.int32(0), carry0))
-        return metrics.finalize(carry[2], params.bounds, dt), None
+        j, carry = jax.lax.while_loop(running, advance, (jnp.int32(0), carry0))
+        return finalize(carry[2], params, config, j * block_len), None
     stride = config.save_stride or n_steps
     n_outer = -(-n_steps // stride)
 
@@ -141,7 +154,7 @@ def _simulate(k0, k1, params: EngagementParams, config: SimConfig):
     if config.save_stride:
         first = _record(jnp.zeros_like(params.bounds.r_d), carry0[0], carry0[1])
         traj = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, recs)
-    return metrics.finalize(acc, params.bounds, dt), traj
+    return finalize(acc, params, config), traj
 
 
 def to_soa(params: EngagementParams) -> EngagementParams:

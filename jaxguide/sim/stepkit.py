@@ -34,6 +34,7 @@ from jaxguide.model.engagement import (Actuation, derivatives, geometry, hold_bo
 from jaxguide.model.frames import dot, norm
 from jaxguide.model.guidance import Command, guidance
 from jaxguide.model.params import EngagementParams, SimConfig
+from jaxguide.stl import stream as stl_stream
 from jaxguide.sim.draws import profile_draw, segment_index, stream_key, uniform_draw
 
 
@@ -60,8 +61,13 @@ def initial_carry(params: EngagementParams, config: SimConfig):
     s0 = initial_state(params)
     g0 = geometry(s0)
     cmd0 = guidance(g0.inputs, params.gains, params.bounds, params.limits, config.law)
-    acc0 = metrics.init(g0.inputs.r, params.bounds, g0.inputs.V_P - params.bounds.V_d,
-                        g0.inputs.r_dot)
+    v_err0 = g0.inputs.V_P - params.bounds.V_d
+    acc0 = metrics.init(g0.inputs.r, params.bounds, v_err0, g0.inputs.r_dot)
+    if config.requirements:
+        sig = stl_stream.signals(0.0 * g0.inputs.r, g0.inputs.r, g0.inputs.r_dot, v_err0, cmd0,
+                                 params.bounds, config.tf)
+        go = metrics.folds(acc0._replace(nonfinite=False), sig["eps"], v_err0, cmd0)[1]
+        acc0 = acc0._replace(stl=stl_stream.init(_plan(config), sig, go))
     return s0, cmd0, acc0, jnp.zeros_like(s0.v_P)   # held lateral: set at k = 0 (a guidance instant)
 
 
@@ -147,10 +153,20 @@ def close_step(k, s, s_next, held: Command, acc, params: EngagementParams, confi
     V_P, V_P0 = norm(s_next.v_P), norm(s.v_P)
     turn = jnp.sqrt(held.a_gamma * held.a_gamma + held.a_chi * held.a_chi) / jnp.where(
         V_P0 > 0, V_P0, 1.0)
-    acc = metrics.update(acc, k * dt + dt, r, V_P - params.bounds.V_d, held, params.bounds, dt,
+    v_err = V_P - params.bounds.V_d
+    stl = acc.stl
+    if config.requirements:     # static: streamed only when the study states requirements
+        sig = stl_stream.signals(k * dt + dt, r, rdot, v_err, held, params.bounds, config.tf)
+        go = metrics.folds(acc, sig["eps"], v_err, held, active)[1]
+        stl = stl_stream.update(_plan(config), stl, k + 1, sig, go, active)
+    acc = metrics.update(acc, k * dt + dt, r, v_err, held, params.bounds, dt,
                          (k + 1) > ss_start, active, rdot=rdot,
                          speeds=V_P + norm(s_next.v_T), turn=turn, K1=params.gains.K1)
-    return s_next, acc
+    return s_next, acc._replace(stl=stl)
+
+
+def _plan(config: SimConfig):
+    return stl_stream.plan(config.requirements, config.dt, config.n_steps)
 
 
 def fly_kinematic(t, s, act_P, act_T, params: EngagementParams, config: SimConfig):

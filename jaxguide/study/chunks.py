@@ -54,12 +54,13 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.model import theory
-from jaxguide.model.metrics import METRIC_NAMES
+from jaxguide.model.metrics import METRIC_NAMES, failed
 from jaxguide.model.params import SimConfig
 from jaxguide.sim import simulate as integrate
 from jaxguide.sim.batching import padded_indices
 from jaxguide.sim.draws import engagement_keys
 from jaxguide.sim.validation import InputError
+from jaxguide.stl.formula import DEFAULT as DEFAULT_REQUIREMENT
 from jaxguide.study import refine
 from jaxguide.study.table import Plan, params_from_table
 
@@ -210,6 +211,22 @@ def derived_columns(rows: pd.DataFrame, metrics: dict, config: SimConfig) -> dic
     }
 
 
+def requirement_columns(metrics: dict, config: SimConfig) -> dict:
+    """``robustness.<name>`` / ``satisfied.<name>`` per requirement: the default barrier
+    requirement from the metrics themselves (robustness ``margin_min``, −inf where the
+    state became non-finite; satisfied exactly where the run did not fail), then the
+    study's own, streamed (:mod:`jaxguide.stl.stream`)."""
+    name = DEFAULT_REQUIREMENT[0]
+    margin = np.asarray(metrics["margin_min"])
+    out = {f"robustness.{name}": np.where(np.asarray(metrics["nonfinite"], bool),
+                                          margin.dtype.type(-np.inf), margin),
+           f"satisfied.{name}": ~failed(metrics)}
+    for name, _ in config.requirements:
+        for kind in ("robustness", "satisfied"):
+            out[f"{kind}.{name}"] = np.asarray(metrics[f"{kind}.{name}"])
+    return out
+
+
 def result_frame(rows: pd.DataFrame, metrics: dict, config: SimConfig,
                  verdicts: dict | None = None) -> pd.DataFrame:
     """Table rows + metrics (as computed: f32 or f64; bools) + derived columns
@@ -219,6 +236,8 @@ def result_frame(rows: pd.DataFrame, metrics: dict, config: SimConfig,
         v = np.asarray(metrics[name])
         out[name] = v.astype(bool) if name in BOOL_METRICS else v
     for k, v in derived_columns(out, metrics, config).items():
+        out[k] = v
+    for k, v in requirement_columns(metrics, config).items():
         out[k] = v
     for k, v in (verdicts or {}).items():
         out[k] = v

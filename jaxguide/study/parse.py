@@ -87,6 +87,7 @@ from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES
 from jaxguide.sim import validation
 from jaxguide.sim.errors import read_toml
 from jaxguide.sim.validation import InputError
+from jaxguide.stl.formula import parse_requirements
 from jaxguide.study.designs import DESIGNS, check_design
 from jaxguide.study.dists import number, parse_dist
 from jaxguide.study.portable import geometric_values, linear_values
@@ -97,7 +98,7 @@ from jaxguide.study.table import base_columns, cell_grid_values
 
 SAMPLERS = ("random", "lhs", "sobol") + DESIGNS   # designs: jaxguide.study.designs
 TOP_KEYS = ("name", "description", "seed", "samples", "sampler", "replicates", "chunk",
-            "sim", "base", "target", "disturbance", "grid", "dispersion")
+            "sim", "base", "target", "disturbance", "grid", "dispersion", "requirement")
 SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion")
 SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag", "refine")
 GRID_SPEC_KEYS = ("linspace", "logspace")
@@ -493,6 +494,8 @@ def parse_study(raw: Mapping, name: str = "study", text: str | None = None) -> S
     """
     _check_top_level(raw)
     study = _parse_header(raw, name, text)
+    if "requirement" in raw:        # before anything is traced: one error naming the requirement
+        study.requirements = parse_requirements(raw["requirement"], study.tf)
     values = _Values(study)
     _parse_base(values, raw["base"])
     target_tbl = {k: v for k, v in raw.get("target", {}).items() if k != "family"}

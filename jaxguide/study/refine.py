@@ -138,7 +138,8 @@ def simulate_rows(rows: pd.DataFrame, config: SimConfig, seed: int, device=None,
             args = (root, jnp.asarray(batch["id"].to_numpy(), jnp.int32), params_from_table(batch))
             m = jax.device_get(fn(*jax.device_put(args, device)))
             parts.append({k: np.asarray(v)[:hi - lo] for k, v in m.items()})
-    return {k: np.concatenate([p[k] for p in parts]) for k in METRIC_NAMES} if parts else {}
+    # every metric, the requirements' robustness.* / satisfied.* included
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {}
 
 
 def _stop_order(metrics: dict) -> np.ndarray:

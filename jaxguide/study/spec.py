@@ -19,6 +19,7 @@ import numpy as np
 from jaxguide.model.params import SimConfig
 from jaxguide.model.plants import resolve_plant
 from jaxguide.sim.jsonio import to_jsonable
+from jaxguide.stl.formula import signature
 from jaxguide.study.dists import Dist
 
 
@@ -75,6 +76,7 @@ class Study:
     hold: str = "inertial"     # [sim] hold: SimConfig.hold
     lag: str = "vector"        # [sim] lag: SimConfig.lag
     refine: bool = True        # [sim] refine: converged verdicts (jaxguide.study.refine)
+    requirements: tuple = ()   # [[requirement]]: jaxguide.stl.formula.Requirement, in order
 
     @property
     def n_cells(self) -> int:
@@ -117,6 +119,8 @@ class Study:
         for key, default in (("hold", "inertial"), ("lag", "vector"), ("refine", True)):  # likewise
             if getattr(self, key) != default:
                 out["sim"][key] = getattr(self, key)
+        if self.requirements:         # likewise: only a study that states requirements
+            out["requirements"] = [list(pair) for pair in signature(self.requirements)]
         return out
 
     def fingerprint(self) -> str:
@@ -128,4 +132,4 @@ class Study:
                                        random_inputs=bool(random_inputs),
                                        ss_fraction=self.ss_fraction,
                                        plant=resolve_plant(self.plant)[0], hold=self.hold,
-                                       lag=self.lag)
+                                       lag=self.lag, requirements=signature(self.requirements))
