@@ -36,6 +36,7 @@ from scipy.stats import beta
 from jaxguide import __version__
 from jaxguide.model.metrics import failed, ss_evaluated
 from jaxguide.sim.validation import InputError
+from jaxguide.stl import verdicts as requirement_verdicts
 from jaxguide.study import dask_runner
 from jaxguide.study.chunks import ChunkRunner, chunk_bounds, compute_chunk
 from jaxguide.study.refine import SOURCES
@@ -319,6 +320,7 @@ def summarize(df: pd.DataFrame) -> dict:
                else judged & False)
     return {
         **verdict_summary(df),
+        "requirements": requirement_verdicts.table(df) if requirement_verdicts.stated(df) else [],
         "engagements": n, "violations": viol, "violation_rate": viol / n if n else math.nan,
         "nonfinite": nonf, "failures": int(failed(df).sum()),
         "worst_margin_min": worst, "worst_margin_id": worst_id,
@@ -413,4 +415,5 @@ def format_summary(s: dict) -> str:
            f"{pct(s['ss_settled_ss_max_bound_corrected_holds'])}"]
           if s.get("ss_settled_ss_max_bound_holds") is not None else []),
         *format_verdicts(s),
+        *requirement_verdicts.format_lines(s.get("requirements", [])),
     ])
