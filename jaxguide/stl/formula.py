@@ -372,14 +372,7 @@ def parse_formula(text: str, field: str = "formula"):
             raise _Fail(f"unexpected {p.peek()[1]!r} after a complete formula", p.peek()[2])
     except _Fail as err:
         raise InputError(f"{field}: {err} at column {err.pos + 1} of {text!r}") from None
-    if not _has_comparison(node):
-        raise InputError(f"{field}: {text!r} is an expression, not a formula; allowed: "
-                         "comparisons (<, <=, >, >=) joined by boolean and temporal operators")
     return node
-
-
-def _has_comparison(node) -> bool:
-    return isinstance(node, Cmp) or any(_has_comparison(c) for c in children(node))
 
 
 def requirement(name, formula, tf: float, where: str = "requirement") -> Requirement:
