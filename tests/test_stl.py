@@ -171,3 +171,22 @@ def test_sweep_columns_bitwise_across_chunks_and_closing_lines():
         assert r["worst_id"] == int(worst["id"])
         assert any(line.startswith(f"requirement {name}: {r['failures']} of 32 fail")
                    for line in lines)
+
+
+def test_certify_counts_the_requirement(tmp_path):
+    import pandas as pd
+
+    from jaxguide.analysis import certify
+    study = ROOT / "studies" / "requirements_mt.toml"
+    with pytest.raises(InputError, match="--requirement: 'nope' is not a requirement of the "
+                                         "study; allowed: barrier, enclose, lateral"):
+        certify.run_certification(study, tmp_path / "bad", 0.5, 0.9, 32, cell=0,
+                                  requirement="nope")
+    assert not (tmp_path / "bad").exists()
+    cert = certify.run_certification(study, tmp_path / "c", 0.5, 0.9, 32, cell=0, batch=16,
+                                     requirement="lateral")
+    assert cert["requirement"] == "lateral"
+    batches = sorted((tmp_path / "c" / "batches").glob("batch_*/results.parquet"))
+    df = pd.concat([pd.read_parquet(p) for p in batches])
+    fails = ~df["satisfied.lateral"].to_numpy(bool)
+    assert fails.any() and cert["k"] == int(fails[:cert["n"]].sum())

@@ -50,6 +50,7 @@ from jaxguide import __version__
 from jaxguide.analysis.resimulate import pin_study
 from jaxguide.analysis.stats import clopper_pearson, samples_to_certify
 from jaxguide.model.metrics import failed
+from jaxguide.stl.formula import DEFAULT as DEFAULT_REQUIREMENT
 from jaxguide.sim.validation import InputError
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import write_json
@@ -338,17 +339,28 @@ def _open(out: Path, request: dict, resume: bool) -> None:
     write_json(path, request)
 
 
+def check_requirement(study: Study, name: str) -> str:
+    """``name`` if the study reports that requirement (its own, or the default barrier)."""
+    allowed = [DEFAULT_REQUIREMENT[0]] + [r.name for r in study.requirements]
+    if name not in allowed:
+        raise InputError(f"--requirement: {name!r} is not a requirement of the study; "
+                         f"allowed: {', '.join(allowed)}")
+    return name
+
+
 def run_certification(study_path, out, target_p: float, confidence: float, max_samples: int,
                       cell: int | None = None, values: dict | None = None, batch: int = 500,
                       seed: int | None = None, resume: bool = False, progress=None,
-                      **run_kw) -> dict:
+                      requirement: str | None = None, **run_kw) -> dict:
     """Draw i.i.d. engagements of one gain set in batches until the verdict (or the budget).
 
     Batch b is the study pinned to the cell, with ``batch`` samples and seed
     :func:`batch_seed` — an ordinary run directory ``out/batches/batch_000b`` of
     the sweep engine (one compile for all batches; resumable).  The sequence is
     looked at after every engagement (:func:`decide`); the engagements of the
-    last batch after the verdict are computed but not counted.  Writes
+    last batch after the verdict are computed but not counted.  ``requirement``: the
+    requirement whose failures are counted (``satisfied.<name>`` false; default: the
+    barrier verdict, :func:`jaxguide.model.metrics.failed`).  Writes
     ``certificate.json`` and ``certificate.html``; returns the certificate.
     """
     _check(target_p, confidence)
@@ -357,6 +369,8 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     raw = pinned_raw(study, cell, values)
     seed = study.seed if seed is None else int(seed)
     request = _request(raw, target_p, confidence, max_samples, batch, seed)
+    if requirement is not None:       # only then: earlier certifications resume unchanged
+        request["requirement"] = check_requirement(study, requirement)
     _open(out, request, resume)
     flags, state = [], dict(verdict="undecided", n=0, k=0)
     b = 0
@@ -364,7 +378,8 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
         bdir = out / "batches" / f"batch_{b:04d}"
         braw = {**raw, "samples": int(batch), "seed": batch_seed(seed, b)}
         df = run_plan(expand(load_study(braw)), out=bdir, resume=bdir.exists(), **run_kw)
-        flags.extend(failed(df).tolist())
+        flags.extend((failed(df) if requirement is None
+                      else ~df[f"satisfied.{requirement}"].to_numpy(bool)).tolist())
         state = decide(np.array(flags[:max_samples]), target_p, confidence)
         b += 1
         if progress is not None:
@@ -372,7 +387,8 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     gains = {g: float(df[g].iloc[0]) for g in GAIN_COLUMNS if g in df}
     cert = certificate(state, target_p, confidence, max_samples, request, load_study(raw), b, gains)
     # the study file's fingerprint (which study); the request holds the pinned one (which gains)
-    cert.update(study_fingerprint=study.fingerprint(), pinned_fingerprint=request["study_fingerprint"])
+    cert.update(study_fingerprint=study.fingerprint(), pinned_fingerprint=request["study_fingerprint"],
+                requirement=requirement or DEFAULT_REQUIREMENT[0])
     write_json(out / CERTIFICATE_FILE, cert)
     (out / HTML_FILE).write_text(certificate_html(cert))
     return cert

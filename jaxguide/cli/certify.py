@@ -61,9 +61,9 @@ def cmd_certify(args) -> int:
     cert = certify.run_certification(
         args.study, args.out, args.target_p, args.confidence, args.max_samples, cell=args.cell,
         values=values, batch=args.batch, seed=args.seed, resume=args.resume, progress=_progress,
-        chunk=args.chunk, devices=args.devices)
+        chunk=args.chunk, devices=args.devices, requirement=args.requirement)
     print(f"verdict:            {cert['verdict']} (target p < {cert['target_p']:g} at "
-          f"{cert['confidence']:g})")
+          f"{cert['confidence']:g}; requirement {cert['requirement']})")
     print(f"evidence:           {cert['k']} failures in {cert['n']} engagements, "
           f"{100 * cert['confidence']:g} % confidence sequence [{cert['lower']:.3g}, {cert['upper']:.3g}]")
     print(f"fixed-size rule:    {cert['fixed_rule_n']} engagements with no failure")
@@ -78,6 +78,9 @@ def register(subparsers) -> None:
     p.add_argument("--cell", type=int, default=None, help="the study's grid cell to certify")
     p.add_argument("--set", default=None, metavar="K1=V,K2=V",
                    help="the gain set to certify (every grid axis, and any fixed parameter)")
+    p.add_argument("--requirement", default=None, metavar="NAME",
+                   help="the study's [[requirement]] whose failures are counted "
+                        "(default: barrier, the failure verdict)")
     p.add_argument("--target-p", type=float, required=True, help="failure probability to certify below")
     p.add_argument("--confidence", type=float, default=0.95, help="confidence level (default 0.95)")
     p.add_argument("--max-samples", type=int, default=20000,
