@@ -171,6 +171,19 @@ def test_sweep_columns_bitwise_across_chunks_and_closing_lines():
         assert r["worst_id"] == int(worst["id"])
         assert any(line.startswith(f"requirement {name}: {r['failures']} of 32 fail")
                    for line in lines)
+    # the report's requirement table: the same counts, Clopper-Pearson (i.i.d. draws), rerun
+    from types import SimpleNamespace
+
+    from jaxguide.analysis import report_requirements
+    from jaxguide.analysis.cells import Design
+    run = SimpleNamespace(dir=Path("runs/x"), study=raw, meta={})
+    tbl = report_requirements.table(run, a, 0.95, Design.of(raw, {})).set_index("requirement")
+    for name, r in rows.items():
+        assert tbl.loc[name, "k"] == r["failures"] and tbl.loc[name, "worst_id"] == r["worst_id"]
+        assert tbl.loc[name, "method"] == "clopper-pearson"
+        assert tbl.loc[name, "ci_lo"] <= tbl.loc[name, "p_hat"] <= tbl.loc[name, "ci_hi"]
+        assert tbl.loc[name, "rerun"] == f"jaxguide rerun runs/x --id {r['worst_id']} --out runs/x/rerun/{r['worst_id']}"
+    assert tbl.loc["standoff", "formula"] == "always r > 8"
 
 
 def test_certify_counts_the_requirement(tmp_path):

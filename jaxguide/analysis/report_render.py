@@ -14,7 +14,7 @@ from jaxguide import __version__
 from jaxguide.analysis import distribution_plots as dp
 from jaxguide.analysis import plots
 from jaxguide.analysis import report_plots as rp
-from jaxguide.analysis import report_map, report_sensitivity
+from jaxguide.analysis import report_map, report_requirements, report_sensitivity
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import Failed, ReportSummary, with_axes
@@ -473,6 +473,8 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     _verdict(doc, s)
     _overall_section(doc, s)
     _cells_section(doc, s)
+    report_requirements.section(doc, s.requirements, rp.fmt_level(s.options.confidence),
+                                _p_fmt())
     _grid_section(doc, s)
     report_map.section(doc, s.run.dir)     # only when the run directory holds a map
     report_sensitivity.section(doc, s.sensitivity_indices)   # only for a sensitivity study

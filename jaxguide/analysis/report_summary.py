@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
-from jaxguide.analysis import report_sensitivity, stats, tuning
+from jaxguide.analysis import report_requirements, report_sensitivity, stats, tuning
 from jaxguide.analysis.cells import (FAILURE_NOTE, IID, OBJECTIVES, Design, aggregate,
                                      attach_axes, cell_table, interval, nonfinite_mask,
                                      ranked_recommendation, recommend, status_counts,
@@ -180,6 +180,7 @@ class ReportSummary:
     sensitivities: Sensitivities | Failed | None = None     # None: not asked
     holdout: Holdout | Failed | None = None                 # None: not asked
     verdicts: dict = dataclasses.field(default_factory=dict)  # runner.verdict_summary
+    requirements: pd.DataFrame | None = None    # report_requirements.table (None: none stated)
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
@@ -193,7 +194,7 @@ class ReportSummary:
                                        for g in self.worst.groups]),
                     recommendation=self.recommendation.as_dict(),
                     holdout=None if self.holdout is None else self.holdout.as_dict(),
-                    verdicts=self.verdicts)
+                    verdicts=self.verdicts, requirements=self.requirements)
 
 
 # ====================================================================== convergence time
@@ -488,7 +489,8 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         ss=ss_verdict(df, window), window=window,
         worst=compute_worst(run, df, o.worst, o.rerun, say), recommendation=rec,
         sensitivity_indices=report_sensitivity.indices(run.dir), provenance=provenance_rows(run),
-        study_text=study_text(run) if run.study else "", verdicts=verdict_summary(df))
+        study_text=study_text(run) if run.study else "", verdicts=verdict_summary(df),
+        requirements=report_requirements.table(run, df, o.confidence, design))
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells
