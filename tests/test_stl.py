@@ -203,3 +203,26 @@ def test_certify_counts_the_requirement(tmp_path):
     df = pd.concat([pd.read_parquet(p) for p in batches])
     fails = ~df["satisfied.lateral"].to_numpy(bool)
     assert fails.any() and cert["k"] == int(fails[:cert["n"]].sum())
+
+
+def test_map_counts_the_requirement(tmp_path):
+    import pandas as pd
+
+    from jaxguide.analysis import safemap_run
+    from jaxguide.study.parse import load_study
+    raw = {"seed": 1, "samples": 1, "sim": {"tf": 2.0, "dt": 0.01},
+           "base": {"scenario": "MT"}, "grid": {"K1": [0.004, 0.016], "K2": [10.0, 40.0]},
+           "requirement": [{"name": "lateral", "formula": "always[1, tf] a_lat <= 3"}]}
+    study = load_study(raw)
+    with pytest.raises(InputError, match="--requirement: 'nope' is not a requirement"):
+        safemap_run.map_spec(study, ("K1", "K2"), 0.5, requirement="nope")
+    plain = safemap_run.map_spec(study, ("K1", "K2"), 0.5, coarse=2, depth=0, per_look=16,
+                                 looks=1)
+    assert "requirement" not in plain.canonical()      # barrier maps keep their settings
+    spec = dataclasses.replace(plain, requirement="lateral")
+    safemap_run.run_map(study, spec, tmp_path / "m")
+    res = pd.read_parquet(tmp_path / "m" / "results.parquet")
+    cells = pd.read_parquet(tmp_path / "m" / "cells.parquet")
+    fails = (~res["satisfied.lateral"]).groupby(res["cell"]).sum()
+    assert fails.sum() > 0 and fails.sum() != (res["status"] != "ok").sum()
+    assert int(cells["k"].sum()) == int(fails.sum())

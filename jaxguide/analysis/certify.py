@@ -49,7 +49,7 @@ from scipy.special import logsumexp, xlog1py, xlogy
 from jaxguide import __version__
 from jaxguide.analysis.resimulate import pin_study
 from jaxguide.analysis.stats import clopper_pearson, samples_to_certify
-from jaxguide.model.metrics import failed
+from jaxguide.stl import verdicts as requirement_verdicts
 from jaxguide.stl.formula import DEFAULT as DEFAULT_REQUIREMENT
 from jaxguide.sim.validation import InputError
 from jaxguide.study.parse import load_study
@@ -339,15 +339,6 @@ def _open(out: Path, request: dict, resume: bool) -> None:
     write_json(path, request)
 
 
-def check_requirement(study: Study, name: str) -> str:
-    """``name`` if the study reports that requirement (its own, or the default barrier)."""
-    allowed = [DEFAULT_REQUIREMENT[0]] + [r.name for r in study.requirements]
-    if name not in allowed:
-        raise InputError(f"--requirement: {name!r} is not a requirement of the study; "
-                         f"allowed: {', '.join(allowed)}")
-    return name
-
-
 def run_certification(study_path, out, target_p: float, confidence: float, max_samples: int,
                       cell: int | None = None, values: dict | None = None, batch: int = 500,
                       seed: int | None = None, resume: bool = False, progress=None,
@@ -370,7 +361,7 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     seed = study.seed if seed is None else int(seed)
     request = _request(raw, target_p, confidence, max_samples, batch, seed)
     if requirement is not None:       # only then: earlier certifications resume unchanged
-        request["requirement"] = check_requirement(study, requirement)
+        request["requirement"] = requirement_verdicts.check_requirement(study, requirement)
     _open(out, request, resume)
     flags, state = [], dict(verdict="undecided", n=0, k=0)
     b = 0
@@ -378,8 +369,7 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
         bdir = out / "batches" / f"batch_{b:04d}"
         braw = {**raw, "samples": int(batch), "seed": batch_seed(seed, b)}
         df = run_plan(expand(load_study(braw)), out=bdir, resume=bdir.exists(), **run_kw)
-        flags.extend((failed(df) if requirement is None
-                      else ~df[f"satisfied.{requirement}"].to_numpy(bool)).tolist())
+        flags.extend(requirement_verdicts.failures(df, requirement).tolist())
         state = decide(np.array(flags[:max_samples]), target_p, confidence)
         b += 1
         if progress is not None:

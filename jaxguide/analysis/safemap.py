@@ -112,6 +112,7 @@ class MapSpec:
     looks: int = 4
     budget: int | None = None
     dense: bool = False
+    requirement: str | None = None    # the STL requirement whose failures count (None: barrier)
 
     @property
     def resolution(self) -> int:
@@ -121,6 +122,8 @@ class MapSpec:
     def canonical(self) -> dict:
         d = dataclasses.asdict(self)
         d["axes"] = [dataclasses.asdict(a) for a in self.axes]
+        if d["requirement"] is None:      # maps of the barrier verdict keep their settings
+            del d["requirement"]
         return d
 
 

@@ -42,9 +42,9 @@ import pandas as pd
 
 from jaxguide.analysis import safemap as sm
 from jaxguide.analysis import safemap_plot
-from jaxguide.model.metrics import failed
 from jaxguide.sim import validation
 from jaxguide.sim.validation import InputError
+from jaxguide.stl import verdicts as requirement_verdicts
 from jaxguide.study import dask_runner
 from jaxguide.study.chunks import ChunkRunner, compute_chunk
 from jaxguide.study.rundir import (RunDir, atomic_parquet, atomic_write_bytes, write_json,
@@ -62,7 +62,10 @@ MAP_JSON, CELLS, FIGURE = "map.json", "cells.parquet", "map.png"
 
 
 def map_spec(study: Study, axes: tuple[str, str], target_p: float, **kw) -> sm.MapSpec:
-    """The map's settings on ``study``'s two grid axes ``axes`` (range and spacing from it)."""
+    """The map's settings on ``study``'s two grid axes ``axes`` (range and spacing from it;
+    ``requirement=NAME`` in ``kw``: map that requirement's failures)."""
+    if kw.get("requirement") is not None:
+        requirement_verdicts.check_requirement(study, kw["requirement"])
     by_name = {ax.source.name: ax for ax in study.axes}
     if len(axes) != 2 or axes[0] == axes[1]:
         raise InputError(f"--axes: need two different grid axes, got {','.join(axes)}")
@@ -310,7 +313,8 @@ def run_map(study: Study, spec: sm.MapSpec, out, chunk: int | None = None, resum
     def look(wanted):
         blocks = rows.blocks(wanted)
         res = chunks.run(rows.round_table(blocks, chunks.rows), blocks)
-        k = pd.Series(failed(res), index=res.index).groupby(res["cell"].to_numpy()).sum()
+        k = pd.Series(requirement_verdicts.failures(res, spec.requirement),
+                      index=res.index).groupby(res["cell"].to_numpy()).sum()
         n = res.groupby("cell").size()
         return {int(u): (int(k[u]), int(n[u])) for u in n.index}
 

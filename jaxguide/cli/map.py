@@ -49,7 +49,8 @@ def cmd_map(args) -> int:
     study = load_study(args.study)
     spec = safemap_run.map_spec(study, names, args.target_p, confidence=args.confidence,
                                 coarse=args.coarse, depth=args.depth, per_look=args.per_look,
-                                looks=args.looks, budget=args.budget, dense=args.dense)
+                                looks=args.looks, budget=args.budget, dense=args.dense,
+                                requirement=args.requirement)
     say = lambda r, n: print(f"map: round {r}, {n} engagements", file=sys.stderr)  # noqa: E731
     info = safemap_run.run_map(study, spec, args.out, chunk=args.chunk, resume=args.resume,
                                devices=args.devices, progress=say, scheduler=args.scheduler)
@@ -77,6 +78,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--budget", type=int, default=None,
                    help="most engagements in all (default: none, stop at the final depth)")
+    p.add_argument("--requirement", default=None, metavar="NAME",
+                   help="map the failures of the study's [[requirement]] NAME "
+                        "(default: barrier, the failure verdict)")
     p.add_argument("--confidence", type=float, default=0.95,
                    help="each cell's verdict is right with at least this probability "
                         "(default 0.95)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxguide.sim.errors import InputError
 from jaxguide.stl.formula import DEFAULT
 
 
@@ -40,3 +41,22 @@ def format_lines(rows: list[dict]) -> list[str]:
     return [f"requirement {r['name']}: {r['failures']} of {r['engagements']} fail "
             f"({100 * r['failure_rate']:.1f}%), worst robustness {r['worst_robustness']:.4g} "
             f"(id {r['worst_id']})" for r in rows if r["engagements"]]
+
+
+def check_requirement(study, name: str) -> str:
+    """``name`` if ``study`` (a :class:`~jaxguide.study.spec.Study`) reports that requirement:
+    its own, or the default barrier (``--requirement``)."""
+    allowed = [DEFAULT[0]] + [r.name for r in study.requirements]
+    if name not in allowed:
+        raise InputError(f"--requirement: {name!r} is not a requirement of the study; "
+                         f"allowed: {', '.join(allowed)}")
+    return name
+
+
+def failures(df, name: str | None):
+    """The failure mask of requirement ``name`` (None: :func:`jaxguide.model.metrics.failed`,
+    the barrier verdict, which ``satisfied.barrier`` negates)."""
+    if name is None:
+        from jaxguide.model.metrics import failed
+        return failed(df)
+    return ~df[f"satisfied.{name}"].to_numpy(dtype=bool)
