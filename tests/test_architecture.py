@@ -30,9 +30,15 @@ def _modules() -> dict[str, pathlib.Path]:
 MODULES = _modules()
 
 
+# jaxguide.stl (the requirement language) is in the sim layer: the scan streams its
+# robustness, and its parser raises sim.errors' InputError.
+LAYER_OF = {"stl": "sim"}
+
+
 def _layer(module: str) -> str | None:
     parts = module.split(".")
-    return parts[1] if len(parts) > 1 and parts[1] in LAYERS else None
+    name = LAYER_OF.get(parts[1], parts[1]) if len(parts) > 1 else None
+    return name if name in LAYERS else None
 
 
 def _resolve(module: str, path: pathlib.Path, node: ast.ImportFrom) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxguide.model.metrics import failed
 from jaxguide.sim.errors import InputError
 from jaxguide.stl.formula import DEFAULT
 
@@ -57,6 +58,5 @@ def failures(df, name: str | None):
     """The failure mask of requirement ``name`` (None: :func:`jaxguide.model.metrics.failed`,
     the barrier verdict, which ``satisfied.barrier`` negates)."""
     if name is None:
-        from jaxguide.model.metrics import failed
         return failed(df)
     return ~df[f"satisfied.{name}"].to_numpy(dtype=bool)
