@@ -50,8 +50,9 @@ from jaxguide import __version__
 from jaxguide.analysis.resimulate import CERTIFY_STREAM, fresh_seed, pin_study
 from jaxguide.analysis.sizes import check_target_p
 from jaxguide.analysis.stats import clopper_pearson, samples_to_certify
-from jaxguide.model.metrics import failed
 from jaxguide.sim.errors import check_engagements
+from jaxguide.stl import verdicts as requirement_verdicts
+from jaxguide.stl.formula import DEFAULT as DEFAULT_REQUIREMENT
 from jaxguide.sim.validation import InputError
 from jaxguide.study.parse import load_study
 from jaxguide.study.rundir import RunDir, atomic_write_bytes, create_dir, remove_stale, write_json
@@ -386,14 +387,16 @@ def _open(out: Path, request: dict, resume: bool) -> RunDir:
 def run_certification(study_path, out, target_p: float, confidence: float, max_samples: int,
                       cell: int | None = None, values: dict | None = None, batch: int = 500,
                       seed: int | None = None, resume: bool = False, progress=None,
-                      **run_kw) -> dict:
+                      requirement: str | None = None, **run_kw) -> dict:
     """Draw i.i.d. engagements of one gain set in batches until the verdict (or the budget).
 
     Batch b is the study pinned to the cell, with ``batch`` samples and seed
     :func:`batch_seed` — an ordinary run directory ``out/batches/batch_000b`` of
     the sweep engine (one compile for all batches; resumable).  The sequence is
     looked at after every engagement (:func:`decide`); the engagements of the
-    last batch after the verdict are computed but not counted.  Writes
+    last batch after the verdict are computed but not counted.  ``requirement``: the
+    requirement whose failures are counted (``satisfied.<name>`` false; default: the
+    barrier verdict, :func:`jaxguide.model.metrics.failed`).  Writes
     ``certificate.json`` and ``certificate.html``; returns the certificate.
     Every input is checked (the first batch's study and parameters included) before
     ``out`` is created, so a refusal leaves nothing.
@@ -407,6 +410,8 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     raw = iid_raw(pinned_raw(study, cell, values))
     seed = study.seed if seed is None else int(seed)
     request = _request(raw, target_p, confidence, max_samples, batch, seed)
+    if requirement is not None:       # only then: earlier certifications resume unchanged
+        request["requirement"] = requirement_verdicts.check_requirement(study, requirement)
 
     def batch_raw(b: int) -> dict:
         return {**raw, "samples": int(batch), "seed": batch_seed(seed, b)}
@@ -416,20 +421,20 @@ def run_certification(study_path, out, target_p: float, confidence: float, max_s
     rd = _open(out, request, resume)
     try:
         return _certify_locked(out, study, raw, request, batch_raw, target_p, confidence,
-                               max_samples, progress, run_kw)
+                               max_samples, progress, run_kw, requirement)
     finally:
         rd.unlock()
 
 
 def _certify_locked(out: Path, study: Study, raw: dict, request: dict, batch_raw, target_p,
-                    confidence, max_samples, progress, run_kw) -> dict:
+                    confidence, max_samples, progress, run_kw, requirement) -> dict:
     """:func:`run_certification` once ``out`` is open and locked."""
     flags, state = [], dict(verdict="undecided", n=0, k=0)
     b = 0
     while state["verdict"] == "undecided" and len(flags) < max_samples:
         bdir = out / "batches" / f"batch_{b:04d}"
         df = run_plan(expand(load_study(batch_raw(b))), out=bdir, resume=bdir.exists(), **run_kw)
-        flags.extend(failed(df).tolist())
+        flags.extend(requirement_verdicts.failures(df, requirement).tolist())
         state = decide(np.array(flags[:max_samples]), target_p, confidence)
         b += 1
         if progress is not None:
@@ -438,7 +443,8 @@ def _certify_locked(out: Path, study: Study, raw: dict, request: dict, batch_raw
     cert = certificate(state, target_p, confidence, max_samples, request, load_study(raw), b, gains)
     # the study file's fingerprint (which study); the request holds the pinned one (which gains)
     cert.update(study_fingerprint=study.fingerprint(), pinned_fingerprint=request["study_fingerprint"],
-                sampler=CERTIFY_SAMPLER, study_sampler=study.sampler)
+                sampler=CERTIFY_SAMPLER, study_sampler=study.sampler,
+                requirement=requirement or DEFAULT_REQUIREMENT[0])
     write_json(out / CERTIFICATE_FILE, cert)
     atomic_write_bytes(out / HTML_FILE, certificate_html(cert).encode())
     return cert

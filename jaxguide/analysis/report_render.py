@@ -14,8 +14,8 @@ from jaxguide import __version__
 from jaxguide.analysis import distribution_plots as dp
 from jaxguide.analysis import plots, tolerance
 from jaxguide.analysis import report_plots as rp
-from jaxguide.analysis import (report_correlation, report_map, report_regions, report_sensitivity,
-                               report_tolerance)
+from jaxguide.analysis import (report_correlation, report_map, report_regions,
+                               report_requirements, report_sensitivity, report_tolerance)
 from jaxguide.analysis.cells import FAILURE_NOTE, axis_name
 from jaxguide.analysis.document import Doc, FigureFiles
 from jaxguide.analysis.report_summary import (NONFINITE_TITLE, WORST_TITLE, Failed, NotDefined,
@@ -558,6 +558,8 @@ def render(s: ReportSummary, figures: FigureFiles) -> Doc:
     _verdict(doc, s)
     _overall_section(doc, s)
     _cells_section(doc, s)
+    report_requirements.section(doc, s.requirements, rp.fmt_level(s.options.confidence),
+                                _p_fmt())
     report_regions.section(doc, s)
     report_tolerance.section(doc, s)
     report_correlation.section(doc, s.correlation)   # only for a study with [correlation]

@@ -18,7 +18,8 @@ import numpy as np
 import pandas as pd
 
 from jaxguide.analysis import resimulate as rs
-from jaxguide.analysis import report_correlation, report_sensitivity, stats, tolerance, tuning
+from jaxguide.analysis import (report_correlation, report_requirements, report_sensitivity,
+                               stats, tolerance, tuning)
 from jaxguide.analysis.cells import (FAILURE_NOTE, IID, Design, attach_axes, cell_table,
                                      interval, nonfinite_engagements, nonfinite_mask,
                                      status_counts, worst_engagements)
@@ -164,6 +165,7 @@ class ReportSummary:
     failure_regions: FailureRegions | None = None   # where failures concentrate (None: no rows)
     correlation: pd.DataFrame | None = None     # requested vs achieved (None: uncorrelated)
     verdicts: dict = dataclasses.field(default_factory=dict)  # runner.verdict_summary
+    requirements: pd.DataFrame | None = None    # report_requirements.table (None: none stated)
 
     def as_dict(self) -> dict:
         """``summary.json`` (DataFrames where it holds tables; timing added by the caller)."""
@@ -181,7 +183,7 @@ class ReportSummary:
                     tolerance=self.tolerance,
                     failure_regions=None if self.failure_regions is None
                     else self.failure_regions.as_dict(), correlation=self.correlation,
-                    verdicts=self.verdicts)
+                    verdicts=self.verdicts, requirements=self.requirements)
 
 
 # ====================================================================== convergence time
@@ -515,7 +517,8 @@ def compute_summary(run: Run, *, say: Callable[[str], None] = lambda *_: None,
         study_text=study_text(run) if run.study else "",
         tolerance=tolerance.overall_table(df, nonfinite_mask(df), o.confidence, design.sampler),
         failure_regions=run_regions(run, study, df, design.sampler, o.confidence) if len(df) else None,
-        correlation=report_correlation.correlation_table(study, df), verdicts=verdict_summary(df))
+        correlation=report_correlation.correlation_table(study, df), verdicts=verdict_summary(df),
+        requirements=report_requirements.table(run, df, o.confidence, design))
     if before_long_runs is not None:
         before_long_runs(so_far)
     top = rec.recommended_cells

@@ -91,6 +91,7 @@ from jaxguide.model.params import HOLD_CHOICES, LAG_CHOICES
 from jaxguide.sim import validation
 from jaxguide.sim.errors import BYTES_PER_ENGAGEMENT, MAX_ENGAGEMENTS, read_toml
 from jaxguide.sim.validation import InputError
+from jaxguide.stl.formula import parse_requirements
 from jaxguide.study.copula import parse_correlation
 from jaxguide.study.designs import DESIGNS, check_design
 from jaxguide.study.dists import number, parse_dist
@@ -102,7 +103,8 @@ from jaxguide.study.table import base_columns, cell_grid_values
 
 SAMPLERS = ("random", "lhs", "sobol") + DESIGNS   # designs: jaxguide.study.designs
 TOP_KEYS = ("name", "description", "seed", "samples", "sampler", "replicates", "chunk",
-            "sim", "base", "target", "disturbance", "grid", "dispersion", "correlation")
+            "sim", "base", "target", "disturbance", "grid", "dispersion", "correlation",
+            "requirement")
 SECTIONS = ("sim", "base", "target", "disturbance", "grid", "dispersion", "correlation")
 SIM_KEYS = ("tf", "dt", "integrator", "law", "ss_fraction", "hold", "lag", "refine")
 GRID_SPEC_KEYS = ("linspace", "logspace")
@@ -493,6 +495,8 @@ def parse_study(raw: Mapping, name: str = "study", text: str | None = None) -> S
     """
     _check_top_level(raw)
     study = _parse_header(raw, name, text)
+    if "requirement" in raw:        # before anything is traced: one error naming the requirement
+        study.requirements = parse_requirements(raw["requirement"], study.tf)
     values = _Values(study)
     _parse_base(values, raw["base"])
     target_tbl = {k: v for k, v in raw.get("target", {}).items() if k != "family"}

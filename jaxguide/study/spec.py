@@ -19,6 +19,7 @@ import numpy as np
 from jaxguide.model.params import SimConfig
 from jaxguide.model.plants import resolve_plant
 from jaxguide.sim.jsonio import to_jsonable
+from jaxguide.stl.formula import signature
 from jaxguide.study.copula import Correlation
 from jaxguide.study.dists import Dist
 
@@ -77,6 +78,7 @@ class Study:
     lag: str = "vector"        # [sim] lag: SimConfig.lag
     correlation: Correlation | None = None   # [correlation]: a copula over some dispersions
     refine: bool = True        # [sim] refine: converged verdicts (jaxguide.study.refine)
+    requirements: tuple = ()   # [[requirement]]: jaxguide.stl.formula.Requirement, in order
 
     @property
     def n_cells(self) -> int:
@@ -121,6 +123,8 @@ class Study:
         for key, default in (("hold", "inertial"), ("lag", "vector"), ("refine", True)):  # likewise
             if getattr(self, key) != default:
                 out["sim"][key] = getattr(self, key)
+        if self.requirements:         # likewise: only a study that states requirements
+            out["requirements"] = [list(pair) for pair in signature(self.requirements)]
         return out
 
     def fingerprint(self) -> str:
@@ -132,4 +136,4 @@ class Study:
                                        random_inputs=bool(random_inputs),
                                        ss_fraction=self.ss_fraction,
                                        plant=resolve_plant(self.plant)[0], hold=self.hold,
-                                       lag=self.lag)
+                                       lag=self.lag, requirements=signature(self.requirements))
