@@ -15,7 +15,7 @@ combination of the nodes is computed once, after the scan (:func:`finalize`).
 
 **Stopped runs.**  Once the run stops (ε left (−a, b), or the state became
 non-finite: :attr:`jaxguide.model.metrics.Accumulator.stopped`) the state is frozen,
-and so is every signal: the operands keep the value of the last folded sample (the
+and so is every signal, t included: the operands keep the value of the last folded sample (the
 crossing's, or the last finite one) for the remaining samples up to tf — a window
 that opens after the stop sees the frozen state (also when the scan ends early because
 every run of the batch stopped: :func:`flush`).  A non-finite run has robustness
